@@ -1,0 +1,25 @@
+from setuptools import find_packages, setup
+
+package_name = 'airpulse_bridge'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='AirPulse developers',
+    maintainer_email='dev@airpulse.invalid',
+    description='Board link: wire protocol codec, board_bridge node, simulated board with its physics plant, legacy-log import.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'board_bridge = airpulse_bridge.bridge_node:main',
+            'sim_board = airpulse_bridge.sim_board_node:main',
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""Launch files, the airpulse command, MCAP recording, ground station, reports and identification."""

@@ -1,0 +1,1 @@
+"""PID pitch and yaw loops on the measured control channels, allocation, references, arming and failsafe."""

@@ -1,0 +1,1 @@
+"""STAR phase-domain rhythm generator (CPG) and wing servo calibration."""

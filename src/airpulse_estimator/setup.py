@@ -1,0 +1,24 @@
+from setuptools import find_packages, setup
+
+package_name = 'airpulse_estimator'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='AirPulse developers',
+    maintainer_email='dev@airpulse.invalid',
+    description='Madgwick 6/9-axis attitude filter and wingbeat-harmonic RLS slow-pitch estimator.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'estimator = airpulse_estimator.estimator_node:main',
+        ],
+    },
+)

@@ -1,0 +1,140 @@
+"""Parameters declared with descriptors and checked at start-up.
+
+Architecture note, "Conventions": every parameter is declared with a
+descriptor (range, read-only where a change at run time is unsafe); a value
+outside its range stops the node at start-up with a message naming the
+parameter, the value and the range. At run time rclpy itself refuses a
+``set_parameters`` outside a declared range; :func:`declare_parameters` adds
+the same check for choices and custom validators through an
+``on_set_parameters`` callback.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+
+
+class ParameterRangeError(ValueError):
+    """A parameter value outside its allowed range or set of choices."""
+
+    def __init__(self, node_name: str, name: str, value: Any, allowed: str):
+        self.node_name = node_name
+        self.name = name
+        self.value = value
+        self.allowed = allowed
+        super().__init__(
+            f'{node_name}: parameter {name!r} = {value!r} is out of range; allowed: {allowed}')
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: name, default, description and its constraints.
+
+    ``low``/``high`` give an inclusive numeric range (either may be None);
+    ``choices`` a set of allowed values; ``validate`` a callable returning an
+    error string (the allowed range, in words) or None for array values.
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | int | None = None
+    high: float | int | None = None
+    choices: Sequence[Any] | None = None
+    read_only: bool = False
+    validate: Callable[[Any], str | None] | None = field(default=None, compare=False)
+
+    def allowed(self) -> str:
+        if self.choices is not None:
+            return 'one of ' + ', '.join(repr(c) for c in self.choices)
+        lo = '-inf' if self.low is None else repr(self.low)
+        hi = 'inf' if self.high is None else repr(self.high)
+        return f'[{lo}, {hi}]'
+
+    def check(self, value: Any) -> str | None:
+        """Return the allowed range (in words) if ``value`` violates it, else None."""
+        if self.choices is not None and value not in self.choices:
+            return self.allowed()
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if isinstance(value, float) and not math.isfinite(value):
+                return self.allowed() + ' (finite)'
+            if self.low is not None and value < self.low:
+                return self.allowed()
+            if self.high is not None and value > self.high:
+                return self.allowed()
+        if self.validate is not None:
+            return self.validate(value)
+        return None
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = ParameterDescriptor(description=self.description, read_only=self.read_only)
+        if self.choices is None and (self.low is not None or self.high is not None):
+            if isinstance(self.default, bool):
+                pass
+            elif isinstance(self.default, int):
+                d.integer_range = [IntegerRange(
+                    from_value=int(self.low if self.low is not None else -(2**63)),
+                    to_value=int(self.high if self.high is not None else 2**63 - 1),
+                    step=0)]
+            elif isinstance(self.default, float):
+                d.floating_point_range = [FloatingPointRange(
+                    from_value=float(self.low if self.low is not None else -math.inf),
+                    to_value=float(self.high if self.high is not None else math.inf),
+                    step=0.0)]
+        if self.choices is not None:
+            d.additional_constraints = self.allowed()
+        return d
+
+
+def declare_parameters(node, params: Sequence[Param]) -> dict[str, Any]:
+    """Declare ``params`` on ``node`` and return their start-up values by name.
+
+    Raises :class:`ParameterRangeError` (naming parameter, value and allowed
+    range) when a value given on the command line or in a params file violates
+    its constraints. Registers a callback so later changes are checked too.
+    """
+    by_name = {p.name: p for p in params}
+    values: dict[str, Any] = {}
+    for p in params:
+        try:
+            node.declare_parameter(p.name, p.default, p.descriptor())
+        except Exception as exc:  # rclpy: InvalidParameterValueException et al.
+            given = _override_value(node, p.name)
+            raise ParameterRangeError(node.get_name(), p.name, given, p.allowed()) from exc
+        value = node.get_parameter(p.name).value
+        problem = p.check(value)
+        if problem is not None:
+            raise ParameterRangeError(node.get_name(), p.name, value, problem)
+        values[p.name] = value
+
+    def _on_set(changes):
+        for change in changes:
+            p = by_name.get(change.name)
+            if p is None:
+                continue
+            problem = p.check(change.value)
+            if problem is not None:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'parameter {p.name!r} = {change.value!r} out of range; allowed: {problem}')
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(_on_set)
+    return values
+
+
+def _override_value(node, name: str) -> Any:
+    """The value the user supplied for ``name`` (params file or command line)."""
+    overrides = getattr(node, '_parameter_overrides', {})
+    if name in overrides:
+        return overrides[name].value
+    return '<unknown>'
