@@ -18,7 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'import-csv': ('airpulse_bringup.import_csv:main', 'convert a legacy ground-station CSV into a bag'),
     'report': ('airpulse_bringup.report:main', 'flight report figures and summary from a bag'),
     'bag': ('airpulse_bringup.bag:main', 'bag utilities (`airpulse bag repair BAG`, `airpulse bag info BAG`)'),
-    'estimate': ('airpulse_estimator.offline:main', 'run the estimator over a recorded flight, offline'),
+    'estimate': ('airpulse_bringup.estimate_offline:main', 'run the estimator over a recorded flight, offline'),
     'phase-average': ('airpulse_bringup.phase_average:main', 'wingbeat phase-averaged waveform of a topic'),
     'identify': ('airpulse_bringup.identify:main', 'closed-loop continuous-time OE identification'),
     'bench': ('airpulse_bringup.bench:main', 'benchmarks (`airpulse bench list`)'),

@@ -1,0 +1,39 @@
+"""``airpulse bench NAME``: the project's benchmarks, each printing a table.
+
+Speed and memory targets are measured here, side by side with the reference
+they are compared to, never by timed assertions in tests.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+BENCHMARKS: dict[str, tuple[str, str]] = {
+    'estimator': ('airpulse_estimator.bench:main',
+                  'Madgwick and Madgwick+RLS cost and accuracy vs imufusion and ahrs'),
+    'cpg': ('airpulse_cpg.bench:main', 'servo/command timing jitter at 100 Hz and 1 kHz'),
+    'plant': ('airpulse_bridge.plant_bench:main', 'simulated-board plant speed vs real time'),
+    'recorder': ('airpulse_bringup.recorder_bench:main', 'recorder sustained rate with the IMU at 1 kHz'),
+    'latency': ('airpulse_bringup.latency_bench:main',
+                'IMU-in to SERVO_CMD-out latency, both process models'),
+}
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] in ('-h', '--help', 'list'):
+        print('usage: airpulse bench NAME [args...] | all\n\nbenchmarks:')
+        for name, (_, text) in BENCHMARKS.items():
+            print(f'  {name:<10} {text}')
+        return 0
+    names = list(BENCHMARKS) if argv[0] == 'all' else [argv[0]]
+    status = 0
+    for name in names:
+        if name not in BENCHMARKS:
+            print(f'airpulse bench: unknown benchmark {name!r}', file=sys.stderr)
+            return 2
+        module_name, func_name = BENCHMARKS[name][0].split(':')
+        func = getattr(importlib.import_module(module_name), func_name)
+        print(f'== {name}: {BENCHMARKS[name][1]}', flush=True)
+        status |= int(func(argv[1:] if argv[0] != 'all' else []) or 0)
+    return status
