@@ -1,0 +1,102 @@
+"""Legacy ground-station CSV reader: format, mounting, malformed files."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from airpulse_bridge.legacy_log import MOUNTING_NOTE, LegacyLogError, read_legacy_csv
+
+SHARED = Path(__file__).resolve().parents[2].parent / 'shared'
+TRIAL = SHARED / 'data' / 'flight_logs' / 'pitch_offset_trial2.csv'
+IMU_COLS = ['ax', 'ay', 'az', 'wx', 'wy', 'wz']
+
+
+def _write(tmp_path, header, rows, name='log.csv'):
+    path = tmp_path / name
+    lines = [','.join(header)] + [','.join(r) for r in rows]
+    path.write_text('\n'.join(lines) + '\n')
+    return path
+
+
+def _header(names):
+    return [f'{n}_{s}' for n in names for s in 'xy']
+
+
+def _row(t_ms, values):
+    out = []
+    for v in values:
+        out += ['', ''] if v is None else [repr(float(t_ms)), repr(float(v))]
+    return out
+
+
+def test_pairs_blanks_first_row_and_units(tmp_path):
+    names = IMU_COLS + ['roll_6', 'pitch_6', 'LRS_pitch', 'LRS_roll']
+    rows = [
+        _row(1000.0, [9, 9, 9, 9, 9, 9, 9, 9, 9, 9]),  # start-up artefact, dropped
+        _row(1010.0, [0.1, -0.5, 1.0, 10.0, -20.0, 30.0, -10.0, 5.0, -8.0, 4.0]),
+        _row(1020.0, [None, None, None, None, None, None, -11.0, 6.0, -8.5, 4.5]),
+        _row(1030.0, [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, None, None, None, None]),
+    ]
+    log = read_legacy_csv(_write(tmp_path, _header(names), rows))
+    assert log.names == names
+    t, y = log.signals['roll_6']
+    np.testing.assert_allclose(t, [1.010, 1.020])
+    np.testing.assert_allclose(y, [-10.0, -11.0])
+    assert log.rows == 2
+    t, acc = log.body_accel_mps2()
+    np.testing.assert_allclose(t, [1.010, 1.030])
+    np.testing.assert_allclose(acc[0], np.array([0.5, 0.1, 1.0]) * 9.80665)
+    _, gyro = log.body_gyro_rad_s()
+    np.testing.assert_allclose(gyro[0], np.radians([20.0, 10.0, 30.0]))
+    np.testing.assert_allclose(log.body_pitch_rad()[1], np.radians([-10.0, -11.0]))
+    np.testing.assert_allclose(log.body_roll_rad()[1], np.radians([-5.0, -6.0]))
+    np.testing.assert_allclose(log.rls_pitch_rad()[1], np.radians([-8.0, -8.5]))
+    np.testing.assert_allclose(log.rls_roll_rad()[1], np.radians([-4.0, -4.5]))
+    assert 'forward = -ay' in MOUNTING_NOTE and '-pitch_6' in MOUNTING_NOTE
+
+
+@pytest.mark.parametrize(('mutate', 'line', 'what'), [
+    (lambda h, r: (h[:-1], r), 1, 'pairs'),
+    (lambda h, r: (h[:2] + ['foo_x', 'bar_y'] + h[4:], r), 1, 'pair'),
+    (lambda h, r: (h, r[:2] + [r[2][:-1]] + r[3:]), 4, 'fields'),
+    (lambda h, r: (h, r[:2] + [r[2][:1] + ['abc'] + r[2][2:]] + r[3:]), 4, 'not a number'),
+    (lambda h, r: (h, r[:1] + [r[1][:1] + [''] + r[1][2:]] + r[2:]), 3, 'blank but not its pair'),
+])
+def test_malformed_file_names_the_line(tmp_path, mutate, line, what):
+    header = _header(['ax', 'ay'])
+    rows = [_row(1000.0 + 10 * i, [0.1 * i, 0.2]) for i in range(4)]
+    header, rows = mutate(header, rows)
+    path = _write(tmp_path, header, rows)
+    with pytest.raises(LegacyLogError, match=rf'log\.csv:{line}: .*{what}'):
+        read_legacy_csv(path)
+
+
+def test_empty_and_missing_file(tmp_path):
+    empty = tmp_path / 'empty.csv'
+    empty.write_text('')
+    with pytest.raises(LegacyLogError, match='empty.csv:1: empty'):
+        read_legacy_csv(empty)
+    with pytest.raises(LegacyLogError, match='cannot open'):
+        read_legacy_csv(tmp_path / 'nope.csv')
+
+
+@pytest.mark.skipif(not TRIAL.exists(), reason='shared flight log not present')
+def test_real_flight_log_matches_documented_facts():
+    log = read_legacy_csv(TRIAL)
+    assert log.rows == 1983
+    t, pitch = log.body_pitch_rad()
+    assert np.all(np.diff(t) > 0)
+    assert abs(np.degrees(pitch).std() - 24.4) < 0.5
+    assert abs(np.degrees(log.rls_pitch_rad()[1]).std() - 9.8) < 0.5
+    target = log.signals['Target_pitch'][1]
+    assert target.min() == pytest.approx(-34.0) and target.max() == pytest.approx(-6.0)
+    # Mounting check at rest (first 0.3 s, before flapping): accelerometer tilt
+    # in body FLU agrees with the onboard pitch and with roll = -pitch_6.
+    ta, acc = log.body_accel_mps2()
+    n = 30
+    acc_pitch = np.degrees(np.arctan2(-acc[:n, 0], acc[:n, 2])).mean()
+    acc_roll = np.degrees(np.arctan2(acc[:n, 1], acc[:n, 2])).mean()
+    assert acc_pitch == pytest.approx(np.degrees(np.interp(ta[:n], t, pitch)).mean(), abs=1.5)
+    tr, roll = log.body_roll_rad()
+    assert acc_roll == pytest.approx(np.degrees(np.interp(ta[:n], tr, roll)).mean(), abs=1.5)
