@@ -100,3 +100,18 @@ def test_real_flight_log_matches_documented_facts():
     assert acc_pitch == pytest.approx(np.degrees(np.interp(ta[:n], t, pitch)).mean(), abs=1.5)
     tr, roll = log.body_roll_rad()
     assert acc_roll == pytest.approx(np.degrees(np.interp(ta[:n], tr, roll)).mean(), abs=1.5)
+
+
+@pytest.mark.skipif(not TRIAL.exists(), reason='shared flight log not present')
+def test_real_log_gyro_wraps_and_unwrap_restores_pitch_rate():
+    log = read_legacy_csv(TRIAL)
+    t, raw = log.body_gyro_rad_s()
+    _, fixed = log.body_gyro_rad_s(unwrap=True)
+    tp, pitch = log.body_pitch_rad()
+    rate = np.gradient(np.interp(t, tp, pitch), t)
+    assert np.corrcoef(rate, raw[:, 1])[0, 1] < 0.3        # as logged: wrapped, useless
+    assert np.corrcoef(rate, fixed[:, 1])[0, 1] > 0.95     # unwrapped: follows d(pitch)/dt
+    step = np.radians(655.36)
+    k = (fixed - raw) / step
+    np.testing.assert_allclose(k, np.round(k), atol=1e-9)  # only whole wrap periods added
+    assert np.count_nonzero(np.round(k[:, 1])) > 200

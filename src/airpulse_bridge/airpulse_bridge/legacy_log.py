@@ -46,11 +46,15 @@ GYRO_SATURATION_DEG_S = 327.0
 +-327.67 deg/s although the IMU measures +-2000 deg/s. Samples at or beyond
 this magnitude are reported by :meth:`LegacyLog.gyro_saturated`."""
 
+GYRO_WRAP_DEG_S = 655.36
+"""Period of the legacy gyro telemetry's int16 wrap-around (2**16 centi-deg/s)."""
+
 IMU_SIGNALS = ('ax', 'ay', 'az', 'wx', 'wy', 'wz')
 
 MOUNTING_NOTE = (
     'legacy mounting applied (shared/data/README.md): body forward = -ay, left = ax, up = az '
-    '(accel g -> m/s^2, gyro deg/s -> rad/s; legacy gyro saturates near +-327 deg/s); '
+    '(accel g -> m/s^2, gyro deg/s -> rad/s; legacy gyro telemetry is limited to +-327 deg/s and '
+    'wraps modulo 655.36 deg/s beyond it); '
     'body pitch = roll_6 (REP 103, + = nose down, unchanged); body roll = -pitch_6; '
     'slow pitch = LRS_pitch; slow roll = -LRS_roll; degrees -> radians.'
 )
@@ -122,15 +126,33 @@ class LegacyLog:
         t_s, raw = self._imu(('ax', 'ay', 'az'))
         return t_s, np.column_stack((-raw[:, 1], raw[:, 0], raw[:, 2])) * G0
 
-    def body_gyro_rad_s(self) -> tuple[np.ndarray, np.ndarray]:
+    def body_gyro_rad_s(self, unwrap: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``(t_s, w)``: gyro in body FLU, rad/s, shape (N, 3), same rows as the accel.
 
-        Same axis mapping as the accelerometer. Note the legacy telemetry clips
-        the gyro near +-327 deg/s (:data:`GYRO_SATURATION_DEG_S`); see
-        :meth:`gyro_saturated`.
+        Same axis mapping as the accelerometer. The shared data README says the
+        legacy telemetry saturates the gyro near +-327 deg/s; on
+        ``pitch_offset_trial2.csv`` it actually WRAPS (int16 overflow of
+        centi-deg/s, period :data:`GYRO_WRAP_DEG_S` = 655.36 deg/s): the
+        body-pitch rate (``wx``) jumps by ~655 deg/s 250+ times in 20 s while
+        ``roll_6`` moves smoothly, and unwrapping raises its correlation with
+        d(roll_6)/dt from 0.15 to 0.98. With ``unwrap=True`` each sample is
+        moved by the multiple of 655.36 deg/s that brings it closest to the
+        time derivative of the onboard 6-axis angle about the same body axis
+        (pitch: ``roll_6``, roll: ``-pitch_6``, yaw: ``yaw_6``); without it the
+        values are as logged (mapped and converted only).
         """
         t_s, raw = self._imu(('wx', 'wy', 'wz'))
-        return t_s, np.radians(np.column_stack((-raw[:, 1], raw[:, 0], raw[:, 2])))
+        body = np.column_stack((-raw[:, 1], raw[:, 0], raw[:, 2]))
+        if unwrap:
+            body = body.copy()
+            for axis, (name, sign) in enumerate((('pitch_6', -1.0), ('roll_6', 1.0), ('yaw_6', 1.0))):
+                tt, angle = self.signal(name)
+                if len(tt) < 2 or len(t_s) < 2:
+                    continue
+                angle = np.unwrap(sign * angle, period=360.0)
+                rate = np.gradient(np.interp(t_s, tt, angle), t_s)
+                body[:, axis] += GYRO_WRAP_DEG_S * np.round((rate - body[:, axis]) / GYRO_WRAP_DEG_S)
+        return t_s, np.radians(body)
 
     def gyro_saturated(self) -> np.ndarray:
         """Boolean per complete IMU row: any gyro axis at or beyond the telemetry limit."""
