@@ -1,0 +1,68 @@
+"""AirPulse flight graph for ROS 2 distributions (`ros2 launch airpulse_bringup flight.launch.py`).
+
+Arguments:
+  board:=sim|esp32        sim starts `sim_board` and points the bridge at it;
+                          esp32 uses the real board on `port`.
+  port:=URL               board link URL (default: tcp://127.0.0.1:5760 for sim,
+                          serial:///dev/ttyUSB0:921600 for esp32).
+  channel:=offset|star    the attitude controller's modulation channel.
+  profile:=NAME           reference profile (see config/*.yaml, airpulse_controller).
+  record:=true|false      start the recorder.
+  bag:=DIR                bag directory for the recorder.
+
+Thin on purpose: the nodes, their parameters (config/sim.yaml, config/esp32.yaml)
+and the same graph started by `airpulse sim` are what the tests exercise.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch_ros.actions import Node
+
+
+def _graph(context, *args, **kwargs):
+    board = context.launch_configurations['board']
+    if board not in ('sim', 'esp32'):
+        raise RuntimeError(f"board:={board!r}: allowed values are 'sim' and 'esp32'")
+    channel = context.launch_configurations['channel']
+    if channel not in ('offset', 'star'):
+        raise RuntimeError(f"channel:={channel!r}: allowed values are 'offset' and 'star'")
+    share = get_package_share_directory('airpulse_bringup')
+    params = os.path.join(share, 'config', f'{board}.yaml')
+    port = context.launch_configurations['port'] or (
+        'tcp://127.0.0.1:5760' if board == 'sim' else 'serial:///dev/ttyUSB0:921600')
+    controller_params = [params, {'channel': channel}]
+    profile = context.launch_configurations['profile']
+    if profile:
+        controller_params.append({'profile': profile})
+
+    nodes = []
+    if board == 'sim':
+        nodes.append(Node(package='airpulse_bridge', executable='sim_board', parameters=[params]))
+    nodes += [
+        Node(package='airpulse_bridge', executable='board_bridge', parameters=[params, {'port': port}]),
+        Node(package='airpulse_estimator', executable='estimator', parameters=[params]),
+        Node(package='airpulse_controller', executable='attitude_controller',
+             parameters=controller_params),
+        Node(package='airpulse_cpg', executable='star_cpg', parameters=[params]),
+    ]
+    if context.launch_configurations['record'].lower() in ('true', '1', 'yes'):
+        recorder_params = [params]
+        if context.launch_configurations['bag']:
+            recorder_params.append({'bag': context.launch_configurations['bag']})
+        nodes.append(Node(package='airpulse_bringup', executable='recorder', parameters=recorder_params))
+    return nodes
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument('board', default_value='sim', description='sim | esp32'),
+        DeclareLaunchArgument('port', default_value='', description='board link URL'),
+        DeclareLaunchArgument('channel', default_value='offset', description='offset | star'),
+        DeclareLaunchArgument('profile', default_value='', description='reference profile'),
+        DeclareLaunchArgument('record', default_value='true', description='record an MCAP bag'),
+        DeclareLaunchArgument('bag', default_value='', description='bag directory'),
+        OpaqueFunction(function=_graph),
+    ])
