@@ -10,7 +10,7 @@ conventions of ``docs/`` and the architecture note, stamp conversion and the
 from airpulse_ros.params import ParameterRangeError, declare_parameters
 from airpulse_ros.qos import COMMAND_QOS, SENSOR_QOS, STATE_QOS
 from airpulse_ros.runner import run_node
-from airpulse_ros.stamps import stamp_to_ns, ns_to_stamp
+from airpulse_ros.stamps import ns_to_stamp, stamp_to_ns
 
 __all__ = [
     'COMMAND_QOS', 'SENSOR_QOS', 'STATE_QOS', 'ParameterRangeError',
