@@ -1,0 +1,674 @@
+"""rosbag2-compatible bags: an MCAP writer, crash repair and ``airpulse bag info|repair``.
+
+Architecture note, "Recording": a bag is a directory in rosbag2's layout::
+
+    <bag>/metadata.yaml        rosbag2_bagfile_information, version 9, storage mcap
+    <bag>/<bag>_0.mcap         profile ros2, schemas ros2msg, messages cdr
+    <bag>/<bag>_1.mcap ...     further files when split by size or duration
+
+Each MCAP file has one ``ros2msg`` schema per type (the full concatenated
+definition of :mod:`airpulse_bringup.msgdefs`), one channel per topic with
+``offered_qos_profiles`` (and ``topic_type_hash``) metadata, zstd-compressed
+chunks and a summary section. Chunks are closed by size (``chunk_size``) and
+by age (``chunk_duration_s``, measured both in log time and on the wall clock),
+so a killed writer loses at most the open chunk, about one second at default
+settings; :func:`repair` rewrites such a file with a summary and rebuilds
+``metadata.yaml``. Such a bag opens in Foxglove, ``ros2 bag`` and ``rosbags``.
+
+The module needs no ROS: messages are written as CDR bytes. Only
+:meth:`BagWriter.write_message` imports ``rclpy.serialization`` (lazily).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+import threading
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+from airpulse_bringup import msgdefs
+
+__all__ = [
+    'BagError', 'BagWriter', 'DEFAULT_CHUNK_DURATION_S', 'DEFAULT_CHUNK_SIZE', 'METADATA_VERSION',
+    'ROS_DISTRO', 'bag_files', 'topic_name', 'format_info', 'info', 'main', 'read_messages', 'repair',
+]
+
+METADATA_VERSION = 9
+ROS_DISTRO = 'kilted'
+PROFILE = 'ros2'
+SCHEMA_ENCODING = 'ros2msg'
+MESSAGE_ENCODING = 'cdr'
+# rosbag2's MCAP default chunk size is 768 KiB; the age limit keeps crash loss to about a second
+DEFAULT_CHUNK_SIZE = 768 * 1024
+DEFAULT_CHUNK_DURATION_S = 1.0
+_MESSAGE_RECORD_OVERHEAD = 31  # opcode + length + channel id, sequence, log time, publish time
+_COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4, 'none': CompressionType.NONE,
+                '': CompressionType.NONE}
+
+
+class BagError(RuntimeError):
+    """A bag that cannot be written, read or repaired; the message names the file and the problem."""
+
+
+def _library() -> str:
+    try:
+        from importlib.metadata import version
+        mcap_version = version('mcap')
+    except Exception:  # pragma: no cover
+        mcap_version = 'unknown'
+    return f'airpulse_bringup.bag (rosbag2 layout, ros_distro {ROS_DISTRO}); python mcap {mcap_version}'
+
+
+def _type_from_class(msg: Any) -> str:
+    """'pkg/msg/Type' of an rclpy message instance."""
+    cls = type(msg)
+    parts = cls.__module__.split('.')
+    if len(parts) < 2 or parts[1] not in ('msg', 'srv', 'action'):
+        raise TypeError(f'not a ROS message instance: {cls!r}')
+    return f'{parts[0]}/{parts[1]}/{cls.__name__}'
+
+
+def topic_name(name: str) -> str:
+    """The absolute topic name a bag stores ('imu/data_raw' -> '/imu/data_raw'), as rosbag2 records it."""
+    name = name.strip()
+    if not name or name == '/':
+        raise ValueError(f'empty topic name {name!r}')
+    return name if name.startswith('/') else '/' + name
+
+
+def _full_type(type_name: str) -> str:
+    pkg, name = msgdefs.normalize_type(type_name)
+    return f'{pkg}/msg/{name}'
+
+
+@dataclass
+class _Topic:
+    name: str
+    type_name: str
+    offered_qos_profiles: str
+    definition: str
+    type_hash: str
+    count: int = 0
+
+
+@dataclass
+class _FileInfo:
+    path: str
+    start_ns: int | None = None
+    end_ns: int | None = None
+    count: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def add(self, t: int) -> None:
+        self.count += 1
+        self.start_ns = t if self.start_ns is None else min(self.start_ns, t)
+        self.end_ns = t if self.end_ns is None else max(self.end_ns, t)
+
+
+class BagWriter:
+    """Write a rosbag2 bag directory of MCAP files.
+
+    ``path``: the bag directory (created; refused if it exists and is not empty).
+    ``compression``: MCAP chunk compression, 'zstd' (rosbag2's default preset), 'lz4' or 'none'.
+    ``chunk_size``: bytes of uncompressed messages after which a chunk is written.
+    ``chunk_duration_s``: a chunk is also written once it holds this much log time or has been
+    open this long on the wall clock (0: size only). This bounds what a SIGKILL loses.
+    ``split_size_bytes`` / ``split_duration_s``: start ``<bag>_<n+1>.mcap`` when the current file
+    reaches this size or log-time span (0: never).
+    ``custom_data``: string map stored as ``custom_data`` in metadata.yaml.
+
+    Thread-safe. Use as a context manager or call :meth:`close`.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, compression: str = 'zstd',
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, chunk_duration_s: float = DEFAULT_CHUNK_DURATION_S,
+                 split_size_bytes: int = 0, split_duration_s: float = 0.0,
+                 custom_data: dict[str, str] | None = None):
+        if compression not in _COMPRESSION:
+            raise ValueError(f'compression {compression!r} not one of zstd, lz4, none')
+        if chunk_size <= 0:
+            raise ValueError(f'chunk_size {chunk_size!r} must be > 0 bytes')
+        if chunk_duration_s < 0 or split_duration_s < 0 or split_size_bytes < 0:
+            raise ValueError('chunk_duration_s, split_size_bytes and split_duration_s must be >= 0')
+        self.path = Path(path)
+        if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
+            raise FileExistsError(f'bag {self.path} already exists and is not an empty directory')
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.name = self.path.name
+        self.compression = compression
+        self.chunk_size = int(chunk_size)
+        self.chunk_duration_ns = int(chunk_duration_s * 1e9)
+        self.split_size_bytes = int(split_size_bytes)
+        self.split_duration_ns = int(split_duration_s * 1e9)
+        self.custom_data = dict(custom_data or {})
+        self._lock = threading.RLock()
+        self._topics: dict[str, _Topic] = {}
+        self._files: list[_FileInfo] = []
+        self._closed = False
+        self._stream = None
+        self._writer: Writer | None = None
+        self._schema_ids: dict[str, int] = {}
+        self._channel_ids: dict[str, int] = {}
+        self._open_file()
+
+    # ---- files -------------------------------------------------------------------------------
+
+    def _open_file(self) -> None:
+        index = len(self._files)
+        rel = f'{self.name}_{index}.mcap'
+        self._stream = open(self.path / rel, 'wb')  # noqa: SIM115 - closed in _close_file
+        self._writer = Writer(self._stream, chunk_size=self.chunk_size,
+                              compression=_COMPRESSION[self.compression])
+        self._writer.start(profile=PROFILE, library=_library())
+        self._files.append(_FileInfo(rel))
+        self._schema_ids = {}
+        self._channel_ids = {}
+        for topic in self._topics.values():
+            self._register(topic)
+        self._reset_chunk()
+
+    def _close_file(self) -> None:
+        assert self._writer is not None and self._stream is not None
+        self._writer.add_metadata('rosbag2', {
+            'serialized_metadata': yaml.safe_dump(self._metadata(), sort_keys=False),
+            'ros_distro': ROS_DISTRO,
+        })
+        self._writer.finish()
+        self._stream.flush()
+        os.fsync(self._stream.fileno())
+        self._stream.close()
+        self._writer = None
+        self._stream = None
+
+    def _register(self, topic: _Topic) -> None:
+        assert self._writer is not None
+        if topic.type_name not in self._schema_ids:
+            self._schema_ids[topic.type_name] = self._writer.register_schema(
+                name=topic.type_name, encoding=SCHEMA_ENCODING, data=topic.definition.encode('utf-8'))
+        self._channel_ids[topic.name] = self._writer.register_channel(
+            topic=topic.name, message_encoding=MESSAGE_ENCODING, schema_id=self._schema_ids[topic.type_name],
+            metadata={'offered_qos_profiles': topic.offered_qos_profiles, 'topic_type_hash': topic.type_hash})
+
+    def _reset_chunk(self) -> None:
+        self._chunk_bytes = 0
+        self._chunk_first_log: int | None = None
+        self._chunk_opened_wall = time.monotonic()
+
+    def _split(self) -> None:
+        self._close_file()
+        self._write_metadata()
+        self._open_file()
+
+    # ---- API ---------------------------------------------------------------------------------
+
+    def add_topic(self, name: str, type_name: str, offered_qos_profiles: str | Iterable[Any] = '',
+                  definition: str | None = None) -> None:
+        """Register topic ``name`` of ``type_name`` ('pkg/msg/Type' or 'pkg/Type').
+
+        ``offered_qos_profiles``: the rosbag2 YAML text (see :func:`msgdefs.qos_profiles_yaml`)
+        or a list of QoS profiles / dicts to convert. ``definition``: the ros2msg text; looked
+        up with :func:`msgdefs.definition_text` when None (empty, with a warning, if not found).
+        Adding a topic again with the same type is a no-op; with another type, ValueError.
+        Topic names are stored absolute (see :func:`topic_name`).
+        """
+        name = topic_name(name)
+        full = _full_type(type_name)
+        if not isinstance(offered_qos_profiles, str):
+            offered_qos_profiles = msgdefs.qos_profiles_yaml(offered_qos_profiles)
+        with self._lock:
+            self._check_open()
+            known = self._topics.get(name)
+            if known is not None:
+                if known.type_name != full:
+                    raise ValueError(f'topic {name!r} already recorded as {known.type_name}, not {full}')
+                return
+            if definition is None:
+                try:
+                    definition = msgdefs.definition_text(full)
+                except msgdefs.DefinitionNotFoundError as exc:
+                    print(f'[WARN] bag: {exc}; recording {name} without a schema text', file=sys.stderr)
+                    definition = ''
+            topic = _Topic(name, full, offered_qos_profiles, definition, msgdefs.type_description_hash(full))
+            self._topics[name] = topic
+            self._register(topic)
+
+    def has_topic(self, name: str) -> bool:
+        with self._lock:
+            return topic_name(name) in self._topics
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """Topic name -> type name of every registered topic."""
+        with self._lock:
+            return {t.name: t.type_name for t in self._topics.values()}
+
+    @property
+    def message_count(self) -> int:
+        with self._lock:
+            return sum(t.count for t in self._topics.values())
+
+    def topic_counts(self) -> dict[str, int]:
+        with self._lock:
+            return {t.name: t.count for t in self._topics.values()}
+
+    def write(self, topic: str, cdr: bytes, log_time_ns: int, publish_time_ns: int | None = None,
+              sequence: int = 0) -> None:
+        """Append one CDR-serialized message of a registered ``topic`` (times in ns since the epoch)."""
+        log_time_ns = int(log_time_ns)
+        publish_time_ns = log_time_ns if publish_time_ns is None else int(publish_time_ns)
+        with self._lock:
+            self._check_open()
+            t = self._topics.get(topic)
+            if t is None:
+                topic = topic_name(topic)
+                t = self._topics.get(topic)
+            if t is None:
+                raise KeyError(f'topic {topic!r} was not added to the bag (add_topic first)')
+            current = self._files[-1]
+            size = self._stream.tell() + self._chunk_bytes
+            if current.count and (
+                    (self.split_duration_ns and log_time_ns - current.start_ns >= self.split_duration_ns)
+                    or (self.split_size_bytes and size >= self.split_size_bytes)):
+                self._split()
+                current = self._files[-1]
+            assert self._writer is not None
+            # close the open chunk first if this message would make it span chunk_duration_s
+            if (self._chunk_first_log is not None and self.chunk_duration_ns
+                    and abs(log_time_ns - self._chunk_first_log) >= self.chunk_duration_ns):
+                self._flush()
+            else:
+                self.flush_if_due()
+            self._writer.add_message(self._channel_ids[topic], log_time=log_time_ns, data=cdr,
+                                     publish_time=publish_time_ns, sequence=int(sequence) & 0xFFFFFFFF)
+            t.count += 1
+            current.add(log_time_ns)
+            self._chunk_bytes += len(cdr) + _MESSAGE_RECORD_OVERHEAD
+            if self._chunk_bytes > self.chunk_size:  # the mcap writer has just closed the chunk
+                self._reset_chunk()
+            elif self._chunk_first_log is None:
+                self._chunk_first_log = log_time_ns
+
+    def write_message(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None,
+                      offered_qos_profiles: str | Iterable[Any] = '') -> None:
+        """Serialize an rclpy message and :meth:`write` it, adding the topic on first use."""
+        from rclpy.serialization import serialize_message
+
+        if not self.has_topic(topic):
+            self.add_topic(topic, _type_from_class(msg), offered_qos_profiles)
+        self.write(topic, serialize_message(msg), log_time_ns, publish_time_ns)
+
+    def flush_if_due(self) -> bool:
+        """Write the open chunk if it has been open ``chunk_duration_s`` on the wall clock."""
+        with self._lock:
+            if (self._writer is not None and self.chunk_duration_ns and self._chunk_bytes
+                    and (time.monotonic() - self._chunk_opened_wall) * 1e9 >= self.chunk_duration_ns):
+                self._flush()
+                return True
+            return False
+
+    def flush(self) -> None:
+        """Write the open chunk (if any) and flush the file to the operating system."""
+        with self._lock:
+            if self._writer is not None:
+                self._flush()
+
+    def _flush(self) -> None:
+        self._writer.flush()
+        self._reset_chunk()
+
+    def close(self) -> dict[str, Any]:
+        """Finish the current file (summary section) and write metadata.yaml; returns its content."""
+        with self._lock:
+            if not self._closed:
+                self._close_file()
+                self._closed = True
+                self._write_metadata()
+            return self._metadata()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f'bag {self.path} is closed')
+
+    # ---- metadata ----------------------------------------------------------------------------
+
+    def _metadata(self) -> dict[str, Any]:
+        topics = [(t.name, t.type_name, t.offered_qos_profiles, t.type_hash, t.count)
+                  for t in self._topics.values()]
+        files = [(f.path, f.start_ns, f.end_ns, f.count) for f in self._files]
+        return _metadata_dict(topics, files, self.custom_data)
+
+    def _write_metadata(self) -> None:
+        _write_metadata_file(self.path, self._metadata())
+
+
+def _metadata_dict(topics: list[tuple[str, str, str, str, int]],
+                   files: list[tuple[str, int | None, int | None, int]],
+                   custom_data: dict[str, str] | None) -> dict[str, Any]:
+    """The rosbag2 metadata.yaml content (version 9) for ``topics`` and ``files``."""
+    starts = [s for _, s, _, c in files if s is not None and c]
+    ends = [e for _, _, e, c in files if e is not None and c]
+    start = min(starts) if starts else 0
+    duration = (max(ends) - start) if ends else 0
+    info = {
+        'version': METADATA_VERSION,
+        'storage_identifier': 'mcap',
+        'duration': {'nanoseconds': int(duration)},
+        'starting_time': {'nanoseconds_since_epoch': int(start)},
+        'message_count': int(sum(c for *_, c in files)),
+        'topics_with_message_count': [
+            {
+                'topic_metadata': {
+                    'name': name,
+                    'type': type_name,
+                    'serialization_format': MESSAGE_ENCODING,
+                    'offered_qos_profiles': (yaml.safe_load(qos) or []) if qos else [],
+                    'type_description_hash': type_hash,
+                },
+                'message_count': int(count),
+            }
+            for name, type_name, qos, type_hash, count in topics
+        ],
+        'compression_format': '',
+        'compression_mode': '',
+        'relative_file_paths': [p for p, *_ in files],
+        'files': [
+            {
+                'path': p,
+                'starting_time': {'nanoseconds_since_epoch': int(s or 0)},
+                'duration': {'nanoseconds': int((e - s) if (s is not None and e is not None) else 0)},
+                'message_count': int(c),
+            }
+            for p, s, e, c in files
+        ],
+        'custom_data': dict(custom_data) if custom_data else None,
+        'ros_distro': ROS_DISTRO,
+    }
+    return {'rosbag2_bagfile_information': info}
+
+
+def _write_metadata_file(path: Path, metadata: dict[str, Any]) -> None:
+    tmp = path / 'metadata.yaml.tmp'
+    tmp.write_text(yaml.safe_dump(metadata, sort_keys=False, default_flow_style=False), encoding='utf-8')
+    os.replace(tmp, path / 'metadata.yaml')
+
+
+# ---- reading ------------------------------------------------------------------------------------
+
+_INDEX = re.compile(r'_(\d+)\.mcap$')
+
+
+def bag_files(path: str | os.PathLike) -> list[Path]:
+    """The MCAP files of a bag directory (or the file itself), in split order."""
+    path = Path(path)
+    if path.is_file():
+        return [path]
+    if not path.is_dir():
+        raise BagError(f'no bag at {path}')
+    files = list(path.glob('*.mcap'))
+
+    def key(p: Path):
+        m = _INDEX.search(p.name)
+        return (int(m.group(1)) if m else -1, p.name)
+    return sorted(files, key=key)
+
+
+def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None
+                  ) -> Iterator[tuple[str, str, bytes, int, int]]:
+    """Yield ``(topic, type_name, cdr, log_time_ns, publish_time_ns)`` of every message, file by file.
+
+    Each file is read in log-time order. For decoding use ``rosbags`` or ``mcap_ros2``.
+    """
+    wanted = None if topics is None else {topic_name(t) for t in topics}
+    for f in bag_files(path):
+        with open(f, 'rb') as stream:
+            reader = make_reader(stream)
+            for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True):
+                yield (channel.topic, schema.name if schema else '', message.data, message.log_time,
+                       message.publish_time)
+
+
+def _summary_of(path: Path):
+    """The MCAP summary of a finished file, or None if the file has none (truncated)."""
+    try:
+        with open(path, 'rb') as stream:
+            summary = make_reader(stream).get_summary()
+    except (McapError, OSError, ValueError, EOFError, AssertionError, IndexError):
+        return None
+    if summary is None or summary.statistics is None:
+        return None
+    return summary
+
+
+def _topics_of_summary(summary) -> list[tuple[str, str, str, str, int]]:
+    counts = summary.statistics.channel_message_counts
+    out = []
+    for cid, ch in summary.channels.items():
+        schema = summary.schemas.get(ch.schema_id)
+        type_name = schema.name if schema else ''
+        type_hash = ch.metadata.get('topic_type_hash', '')
+        if not type_hash and type_name:
+            try:
+                type_hash = msgdefs.type_description_hash(type_name)
+            except ValueError:
+                type_hash = ''
+        out.append((ch.topic, type_name, ch.metadata.get('offered_qos_profiles', ''), type_hash,
+                    int(counts.get(cid, 0))))
+    return out
+
+
+def _scan(path: str | os.PathLike) -> dict[str, Any]:
+    """metadata.yaml content computed from the files' summaries (BagError if one has none)."""
+    topics: dict[str, list] = {}
+    files = []
+    for f in bag_files(path):
+        summary = _summary_of(f)
+        if summary is None:
+            raise BagError(f'{f} has no summary section (recorder killed?); run `airpulse bag repair {path}`')
+        st = summary.statistics
+        n = st.message_count
+        files.append((f.name, st.message_start_time if n else None, st.message_end_time if n else None, n))
+        for name, type_name, qos, type_hash, count in _topics_of_summary(summary):
+            if name in topics:
+                topics[name][4] += count
+            else:
+                topics[name] = [name, type_name, qos, type_hash, count]
+    return _metadata_dict([tuple(t) for t in topics.values()], files, None)
+
+
+def info(path: str | os.PathLike) -> dict[str, Any]:
+    """The bag's ``rosbag2_bagfile_information``: metadata.yaml, or computed from the files."""
+    path = Path(path)
+    meta = path / 'metadata.yaml' if path.is_dir() else None
+    if meta is not None and meta.is_file():
+        data = yaml.safe_load(meta.read_text(encoding='utf-8'))
+        return data['rosbag2_bagfile_information']
+    return _scan(path)['rosbag2_bagfile_information']
+
+
+def format_info(meta: dict[str, Any], path: str | os.PathLike = '') -> str:
+    """``ros2 bag info``-style text of a metadata dict."""
+    start = meta['starting_time']['nanoseconds_since_epoch']
+    duration = meta['duration']['nanoseconds']
+    size = sum((Path(path) / f).stat().st_size for f in meta['relative_file_paths']
+               if (Path(path) / f).is_file()) if path else 0
+
+    def stamp(ns: int) -> str:
+        return time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime(ns / 1e9)) + f'.{ns % 1_000_000_000:09d} UTC'
+    lines = [
+        f'Files:             {", ".join(meta["relative_file_paths"])}',
+        f'Bag size:          {size / 1e6:.3f} MB',
+        f'Storage id:        {meta["storage_identifier"]} (metadata version {meta["version"]}, '
+        f'ros_distro {meta.get("ros_distro", "")})',
+        f'Duration:          {duration / 1e9:.3f} s',
+        f'Start:             {stamp(start)}',
+        f'End:               {stamp(start + duration)}',
+        f'Messages:          {meta["message_count"]}',
+        'Topic information:',
+    ]
+    width = max([len(t['topic_metadata']['name']) for t in meta['topics_with_message_count']] + [5])
+    for t in meta['topics_with_message_count']:
+        md = t['topic_metadata']
+        qos = md.get('offered_qos_profiles') or []
+        if isinstance(qos, str):
+            qos = yaml.safe_load(qos) or []
+        rel = ','.join(sorted({q.get('reliability', '?') for q in qos})) or '-'
+        pubs = f'{len(qos)} publisher' + ('s' if len(qos) != 1 else '')
+        lines.append(f'  {md["name"]:<{width}}  {md["type"]:<34} {t["message_count"]:>9} msgs  '
+                     f'{md["serialization_format"]}  qos {rel} ({pubs})')
+    return '\n'.join(lines)
+
+
+# ---- repair -------------------------------------------------------------------------------------
+
+def _recover_file(path: Path) -> tuple[int, bool]:
+    """Rewrite a truncated MCAP file with every complete chunk and a summary.
+
+    Returns (messages kept, whether the file was truncated mid-record).
+    """
+    tmp = path.with_name(path.name + '.repair')
+    kept = 0
+    truncated = False
+    with open(path, 'rb') as src, open(tmp, 'wb') as dst:
+        writer = Writer(dst, compression=CompressionType.ZSTD)
+        started = False
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        pending_channels: dict[int, Channel] = {}
+
+        def start(profile: str = PROFILE, library: str = '') -> None:
+            nonlocal started
+            if not started:
+                library = (library + '; repaired by airpulse bag repair').lstrip('; ')
+                writer.start(profile=profile, library=library)
+                started = True
+
+        def handle(record) -> None:
+            nonlocal kept
+            if isinstance(record, Header):
+                start(record.profile, record.library)
+            elif isinstance(record, Schema):
+                start()
+                if record.id not in schema_ids:
+                    schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+            elif isinstance(record, Channel):
+                start()
+                if record.id not in channel_ids:
+                    if record.schema_id and record.schema_id not in schema_ids:
+                        pending_channels[record.id] = record
+                        return
+                    channel_ids[record.id] = writer.register_channel(
+                        record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0),
+                        dict(record.metadata))
+            elif isinstance(record, Message):
+                start()
+                if record.channel_id not in channel_ids and record.channel_id in pending_channels:
+                    handle(pending_channels.pop(record.channel_id))
+                if record.channel_id in channel_ids:
+                    writer.add_message(channel_ids[record.channel_id], record.log_time, record.data,
+                                       record.publish_time, record.sequence)
+                    kept += 1
+            elif isinstance(record, Metadata):
+                start()
+                if record.name != 'rosbag2':
+                    writer.add_metadata(record.name, dict(record.metadata))
+
+        try:
+            for record in StreamReader(src, emit_chunks=True, record_size_limit=2**31).records:
+                if isinstance(record, Chunk):
+                    try:
+                        inner = breakup_chunk(record, validate_crc=True)
+                    except Exception:  # a corrupt chunk: drop it, keep going
+                        truncated = True
+                        continue
+                    for r in inner:
+                        handle(r)
+                else:
+                    handle(record)
+        except Exception:  # the truncated tail (EndOfFile, struct errors, bad magic)
+            truncated = True
+        start()
+        writer.finish()
+        dst.flush()
+        os.fsync(dst.fileno())
+    os.replace(tmp, path)
+    return kept, truncated
+
+
+def repair(path: str | os.PathLike, *, log=print) -> dict[str, Any]:
+    """Make a bag readable after its writer was killed; returns the new metadata.
+
+    Every MCAP file without a summary section (the one being written when the
+    recorder died) is rewritten with all its complete chunks and a summary (the
+    open chunk, at most ``chunk_duration_s`` of data, is lost); ``metadata.yaml``
+    is then rebuilt from the files' summaries, like ``ros2 bag reindex``.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise BagError(f'no bag directory at {path}')
+    files = bag_files(path)
+    if not files:
+        raise BagError(f'{path} holds no .mcap files')
+    for f in files:
+        if _summary_of(f) is None:
+            kept, truncated = _recover_file(f)
+            log(f'{f.name}: rewrote with summary, {kept} messages recovered'
+                + (' (truncated tail dropped)' if truncated else ''))
+        else:
+            log(f'{f.name}: complete')
+    meta = _scan(path)
+    old = path / 'metadata.yaml'
+    if old.is_file():
+        try:
+            old_meta = yaml.safe_load(old.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
+            meta['rosbag2_bagfile_information']['custom_data'] = old_meta.get('custom_data')
+        except Exception:
+            pass
+    _write_metadata_file(path, meta)
+    log(f'metadata.yaml: {meta["rosbag2_bagfile_information"]["message_count"]} messages in '
+        f'{len(files)} file(s)')
+    return meta['rosbag2_bagfile_information']
+
+
+# ---- command ------------------------------------------------------------------------------------
+
+def main(argv: list[str] | None = None) -> int:
+    """``airpulse bag repair BAG`` | ``airpulse bag info BAG``."""
+    parser = argparse.ArgumentParser(prog='airpulse bag', description='rosbag2 (MCAP) bag utilities')
+    sub = parser.add_subparsers(dest='cmd', required=True)
+    p_info = sub.add_parser('info', help='print files, duration, topics and counts')
+    p_info.add_argument('bag')
+    p_repair = sub.add_parser('repair', help='rebuild summaries and metadata.yaml after a crash')
+    p_repair.add_argument('bag')
+    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    try:
+        if args.cmd == 'info':
+            print(format_info(info(args.bag), args.bag if Path(args.bag).is_dir() else ''))
+        else:
+            repair(args.bag)
+    except (BagError, OSError) as exc:
+        print(f'airpulse bag {args.cmd}: {exc}', file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
