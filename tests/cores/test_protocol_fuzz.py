@@ -105,7 +105,7 @@ def _well_formed_invalid(r: random.Random) -> bytes:
 
 
 def build_stream(n_frames: int, seed: int):
-    """(chunks, expected messages, number of corrupted frames, garbage pieces)."""
+    """(chunks, intact messages placed, intact messages in the stream (oracle), corrupted, garbage)."""
     r = random.Random(seed)
     pool = [_random_message(r) for _ in range(POOL)]
     frames = [p.encode(m, r.randrange(65536)) for m in pool]
@@ -129,32 +129,45 @@ def build_stream(n_frames: int, seed: int):
                 parts.append(_garbage(r))
                 garbage += 1
     stream = b''.join(parts)
+    # Oracle independent of the decoder: a frame is intact iff a run between two delimiters is
+    # byte-identical to the COBS payload of a pool frame. Random damage can, very rarely, rebuild
+    # one (e.g. inserted bytes that happen to restore the tail and a 0x00); those count as intact.
+    by_payload = {f[1:-1]: m for f, m in zip(frames, pool, strict=True)}
+    oracle = [by_payload[c] for c in stream.split(b'\x00') if c in by_payload]
     chunks = []
     pos = 0
     while pos < len(stream):
         step = r.choice((1, 7, 64, 1500, 65536, 1 << 20))
         chunks.append(stream[pos:pos + step])
         pos += step
-    return chunks, expected, corrupted, garbage
+    return chunks, expected, oracle, corrupted, garbage
+
+
+def _is_subsequence(short, long) -> bool:
+    it = iter(long)
+    return all(any(x == y for y in it) for x in short)
 
 
 def run_fuzz(n_frames: int = N_FRAMES, seed: int = 6) -> dict:
-    chunks, expected, corrupted, garbage = build_stream(n_frames, seed)
+    chunks, intended, expected, corrupted, garbage = build_stream(n_frames, seed)
     d = p.Decoder()
     t0 = time.perf_counter()
     out = []
     for c in chunks:
         out += d.feed(c)
     dt = time.perf_counter() - t0
-    return {'out': out, 'expected': expected, 'corrupted': corrupted, 'garbage': garbage,
-            'stats': d.stats, 'decode_s': dt, 'bytes': sum(len(c) for c in chunks)}
+    return {'out': out, 'expected': expected, 'intended': intended, 'corrupted': corrupted,
+            'garbage': garbage, 'stats': d.stats, 'decode_s': dt, 'bytes': sum(len(c) for c in chunks)}
 
 
 def test_fuzz_million_frames_no_false_accept_full_recovery():
     res = run_fuzz()
     out, expected, st = res['out'], res['expected'], res['stats']
-    assert len(expected) + res['corrupted'] == N_FRAMES
+    intended = res['intended']
+    assert len(intended) + res['corrupted'] == N_FRAMES
     assert res['corrupted'] > N_FRAMES // 3
+    # the oracle holds every deliberately intact frame, plus at most a handful rebuilt by chance
+    assert len(expected) - len(intended) <= 5 and _is_subsequence(intended, expected)
     assert len(out) == len(expected), (
         f'{len(out) - len(expected):+d} frames: a corrupted frame was accepted or an intact one lost')
     assert out == expected
@@ -192,7 +205,8 @@ if __name__ == '__main__':  # benchmark-like run: python tests/cores/test_protoc
     res = run_fuzz(n)
     total = time.perf_counter() - t
     ok = res['out'] == res['expected']
-    print(f'frames {n}  intact {len(res["expected"])}  corrupted {res["corrupted"]}  '
+    rebuilt = len(res['expected']) - len(res['intended'])
+    print(f'frames {n}  intact {len(res["intended"])} (+{rebuilt} rebuilt)  corrupted {res["corrupted"]}  '
           f'garbage pieces {res["garbage"]}  bytes {res["bytes"]}')
     print(f'decode {res["decode_s"]:.2f} s ({n / res["decode_s"]:.0f} frames/s)  total {total:.2f} s  '
           f'exact recovery: {ok}')
