@@ -1,0 +1,235 @@
+"""attitude_controller node: arming, failsafe (stale, dead estimator, non-finite),
+profile time from arming, run-time parameter checks, start-up refusal.
+
+Real rclpy/DDS on an isolated domain. The in-process tests spin the node and a
+probe node in one executor; the probe publishes ``attitude`` at ~100 Hz stamped
+with the clock (as the estimator stamps with the IMU time) and records
+``control/modulation`` and ``control/status``. The start-up refusal starts the
+node as its own process, as ``ros2 run`` would.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import time
+
+import pytest
+from rclpy.parameter import Parameter
+from std_srvs.srv import SetBool
+
+from airpulse_controller.controller_node import AttitudeControllerNode
+from airpulse_msgs.msg import AttitudeEstimate, ControllerStatus, Modulation
+from airpulse_ros import COMMAND_QOS, ns_to_stamp, stamp_to_ns
+
+DEG = math.pi / 180.0
+
+
+class Rig:
+    """The controller and a probe publishing estimates, in one executor."""
+
+    def __init__(self, ctx, **params):
+        self.ctx = ctx
+        # a shared 2-core machine can pause the probe for > 50 ms: tests not about the
+        # timeout use a generous one so that no spurious failsafe interferes
+        params.setdefault('estimate_timeout', 0.5)
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        self.node = ctx.add_node(AttitudeControllerNode(context=ctx.context, parameter_overrides=overrides))
+        self.probe = ctx.create_node('probe')
+        self.pub = self.probe.create_publisher(AttitudeEstimate, 'attitude', COMMAND_QOS)
+        self.mods: list[Modulation] = []
+        self.status: list[ControllerStatus] = []
+        self.probe.create_subscription(Modulation, 'control/modulation', self.mods.append, COMMAND_QOS)
+        self.probe.create_subscription(ControllerStatus, 'control/status', self.status.append, COMMAND_QOS)
+        self.arm_client = self.probe.create_client(SetBool, 'arm')
+        self.sent: list[int] = []
+        assert ctx.spin_until(lambda: self.pub.get_subscription_count() >= 1
+                              and self.node.mod_pub.get_subscription_count() >= 1
+                              and self.node.status_pub.get_subscription_count() >= 1, 10.0), 'discovery'
+        assert self.arm_client.wait_for_service(timeout_sec=10.0)
+
+    def estimate(self, pitch_slow=0.0, yaw=0.0, age=0.0) -> int:
+        m = AttitudeEstimate()
+        stamp = self.probe.get_clock().now().nanoseconds - int(age * 1e9)
+        m.header.stamp = ns_to_stamp(stamp)
+        m.header.frame_id = 'base_link'
+        m.pitch = pitch_slow + 0.3     # raw pitch differs: the loop must use pitch_slow
+        m.pitch_slow = pitch_slow
+        m.yaw = yaw
+        self.pub.publish(m)
+        self.sent.append(stamp)
+        return stamp
+
+    def pump(self, predicate, timeout=5.0, period=0.01, **estimate):
+        """Publish estimates every ``period`` while spinning until ``predicate()``."""
+        deadline = time.monotonic() + timeout
+        next_pub = 0.0
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            now = time.monotonic()
+            if now >= next_pub:
+                self.estimate(**estimate)
+                next_pub = now + period
+            self.ctx.executor.spin_once(timeout_sec=0.002)
+        return bool(predicate())
+
+    def call_arm(self, data: bool):
+        future = self.arm_client.call_async(SetBool.Request(data=data))
+        assert self.ctx.spin_until(future.done, 5.0)
+        return future.result()
+
+    def mod_for(self, stamp_ns: int) -> Modulation | None:
+        for m in self.mods:
+            if stamp_to_ns(m.header.stamp) == stamp_ns:
+                return m
+        return None
+
+    def status_for(self, stamp_ns: int) -> ControllerStatus | None:
+        for s in reversed(self.status):
+            if stamp_to_ns(s.header.stamp) == stamp_ns:
+                return s
+        return None
+
+    def outputs_for(self, stamp_ns: int) -> tuple[Modulation, ControllerStatus]:
+        """Spin until the modulation and the status computed from estimate ``stamp_ns`` arrived."""
+        assert self.ctx.spin_until(lambda: self.mod_for(stamp_ns) is not None
+                                   and self.status_for(stamp_ns) is not None, 5.0)
+        return self.mod_for(stamp_ns), self.status_for(stamp_ns)
+
+
+def _finite(m: Modulation) -> bool:
+    return all(math.isfinite(getattr(m, f)) for f in (
+        'delta_s', 'delta_d', 'a_s', 'a_d', 'delta_left', 'delta_right', 'a_left', 'a_right',
+        'amplitude', 'frequency'))
+
+
+def test_arming_neutral_when_disarmed_then_tracks(ros_context):
+    rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0)
+    # no estimate yet: arming refused
+    r = rig.call_arm(True)
+    assert not r.success and 'no estimate' in r.message
+    # disarmed: neutral modulation, one per estimate, stamped with the estimate's stamp
+    assert rig.pump(lambda: len([m for m in rig.mods if stamp_to_ns(m.header.stamp) in rig.sent]) >= 5)
+    m = rig.mods[-1]
+    assert not m.armed and m.delta_s == 0.0 and m.delta_d == 0.0 and m.a_s == 0.0
+    assert m.amplitude == pytest.approx(45 * DEG) and m.frequency == pytest.approx(3.25)
+    assert m.channel == Modulation.CHANNEL_OFFSET
+    r = rig.call_arm(True)
+    assert r.success, r.message
+    n0 = len(rig.mods)
+    assert rig.pump(lambda: any(m.armed for m in rig.mods[n0:]) and any(s.armed for s in rig.status))
+    armed = [m for m in rig.mods[n0:] if m.armed]
+    m = armed[-1]
+    # e = -20 deg - 0 -> nu = 0.6 e (first step, no integral yet) -> delta_s = +1 * nu (nose-up: negative)
+    assert m.delta_s < 0.0
+    assert stamp_to_ns(m.source_stamp) == stamp_to_ns(m.header.stamp)
+    assert stamp_to_ns(m.header.stamp) in rig.sent           # the IMU/estimate stamp passes through
+    first = armed[0]
+    assert first.delta_s == pytest.approx(0.6 * -20 * DEG, rel=1e-6)
+    assert (first.delta_left, first.delta_right) == pytest.approx((first.delta_s, first.delta_s))
+    st = [s for s in rig.status if s.armed][-1]
+    assert st.pitch_reference == pytest.approx(-20 * DEG)
+    assert st.pitch_feedback == pytest.approx(0.0)           # pitch_slow, not the raw pitch (0.3)
+    assert st.pitch_error == pytest.approx(-20 * DEG)
+    assert not st.failsafe and st.failsafe_reason == ''
+    # one modulation per estimate while fresh
+    stamps = [stamp_to_ns(m.header.stamp) for m in rig.mods if stamp_to_ns(m.header.stamp) in rig.sent]
+    assert len(stamps) == len(set(stamps))
+    # disarm: neutral, armed = false
+    assert rig.call_arm(False).success
+    n1 = len(rig.mods)
+    assert rig.pump(lambda: len(rig.mods) > n1 + 2)
+    assert all(not m.armed and m.delta_s == 0.0 for m in rig.mods[n1:])
+
+
+def test_auto_arm_and_profile_time_starts_at_arming(ros_context):
+    rig = Rig(ros_context, auto_arm=True, profile='step', step_times=[0.0, 0.3],
+              step_pitch_deg=[-10.0, 10.0])
+    assert rig.pump(lambda: any(s.armed for s in rig.status))
+    t0 = stamp_to_ns(next(s for s in rig.status if s.armed).header.stamp)
+    assert rig.pump(lambda: any(s.armed and s.pitch_reference > 0 for s in rig.status), timeout=5.0)
+    armed = [s for s in rig.status if s.armed]
+    for s in armed:
+        if s.failsafe:
+            continue
+        t = (stamp_to_ns(s.header.stamp) - t0) * 1e-9
+        assert s.pitch_reference == pytest.approx(-10 * DEG if t < 0.3 else 10 * DEG), t
+
+
+def test_failsafe_on_stale_estimate_and_dead_estimator(ros_context):
+    rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0, auto_arm=True,
+              estimate_timeout=0.15)
+    assert rig.pump(lambda: sum(1 for s in rig.status if s.armed) >= 20)
+    _, st = rig.outputs_for(rig.sent[-1])           # everything sent so far is processed
+    fs, integral = st.failsafe_count, st.pitch_integral
+    assert integral < 0.0
+    # a stale estimate (1 s old): neutral, reported, integrator frozen
+    m, st = rig.outputs_for(rig.estimate(pitch_slow=0.0, age=1.0))
+    assert m.delta_s == 0.0 and m.armed                    # neutral modulation, still armed
+    assert st.failsafe and st.failsafe_reason == 'stale' and st.failsafe_count == fs + 1
+    assert st.pitch_integral == pytest.approx(integral)
+    # fresh estimates clear it
+    assert rig.pump(lambda: not rig.status[-1].failsafe and rig.status[-1].armed)
+    # the estimator dies: the timer trips the failsafe and keeps the modulation neutral
+    fs = rig.status[-1].failsafe_count
+    n = len(rig.status)
+    last = rig.sent[-1]
+    assert ros_context.spin_until(lambda: any(s.failsafe for s in rig.status[n:]), 2.0)
+    st = next(s for s in rig.status[n:] if s.failsafe)
+    assert st.failsafe_reason == 'stale' and st.failsafe_count == fs + 1
+    assert (stamp_to_ns(st.header.stamp) - last) * 1e-9 > 0.15 - 1e-3
+    frozen = st.pitch_integral
+    ros_context.spin_for(0.2)
+    assert all(s.failsafe and s.pitch_integral == pytest.approx(frozen) for s in rig.status[n:] if s.failsafe)
+    assert rig.mods[-1].delta_s == 0.0
+    # arming is refused while in failsafe
+    assert rig.call_arm(False).success
+    r = rig.call_arm(True)
+    assert not r.success and 'stale' in r.message
+
+
+def test_failsafe_on_non_finite_estimate(ros_context):
+    rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0, auto_arm=True)
+    assert rig.pump(lambda: sum(1 for s in rig.status if s.armed) >= 10)
+    for bad in (dict(pitch_slow=math.nan), dict(yaw=math.inf)):
+        m, st = rig.outputs_for(rig.estimate(**bad))
+        assert _finite(m) and m.delta_s == 0.0 and m.delta_d == 0.0
+        assert st.failsafe and st.failsafe_reason == 'non-finite'
+        assert all(math.isfinite(v) for v in (st.pitch_feedback, st.yaw_feedback, st.pitch_integral))
+        assert rig.pump(lambda: not rig.status[-1].failsafe)
+    assert all(_finite(m) for m in rig.mods)
+
+
+def test_runtime_parameters_validated_and_applied(ros_context):
+    rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0, auto_arm=True)
+    assert rig.pump(lambda: any(s.armed for s in rig.status))
+    node = rig.node
+    bad = node.set_parameters([Parameter('pitch_kp', value=9.0)])[0]
+    assert not bad.successful and '5.0' in bad.reason
+    assert not node.set_parameters([Parameter('channel', value='star')])[0].successful    # read-only
+    assert not node.set_parameters([Parameter('step_pitch_deg', value=[1.0])])[0].successful
+    assert node.set_parameters([Parameter('pitch_setpoint_deg', value=-10.0),
+                                Parameter('pitch_ki', value=0.0), Parameter('pitch_kd', value=0.0),
+                                Parameter('delta_s_max_deg', value=5.0)])
+    n = len(rig.status)
+    assert rig.pump(lambda: len(rig.status) > n + 3)
+    st = rig.status[-1]
+    assert st.pitch_reference == pytest.approx(-10 * DEG)
+    assert rig.mods[-1].delta_s == pytest.approx(-5 * DEG)             # 0.6 * -10 deg = -6 -> bound 5
+    assert st.pitch_saturated
+
+
+def test_bad_parameter_refused_at_startup(ros_graph):
+    proc = ros_graph.start('attitude_controller', '-p', 'pitch_kp:=9.0')
+    try:
+        code = proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        pytest.fail('attitude_controller did not exit on an out-of-range parameter')
+    out = ros_graph.output(proc)
+    assert code == 2, out
+    assert "'pitch_kp'" in out and '9.0' in out and '[0.0, 5.0]' in out, out
+    proc = ros_graph.start('attitude_controller', '-p', 'channel:=elevator')
+    assert proc.wait(timeout=30) == 2
+    out = ros_graph.output(proc)
+    assert "'channel'" in out and 'elevator' in out and "'offset', 'star'" in out, out
