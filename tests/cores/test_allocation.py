@@ -165,3 +165,15 @@ def test_control_law_anti_windup_uses_allocation_bounds():
         s = law.step(60 * DEG, 0.0, 0.0, 0.0, 0.01, track_yaw=False)
     assert s.command.pitch_saturated
     assert law.pitch.i_term <= 15 * DEG + 1e-12        # wound up no further than the bound
+
+
+def test_control_law_anti_windup_with_negative_sign_star_channel():
+    law = AttitudeControlLaw(PidGains(0.6, 0.7, 0.07), PidGains(0.17, 0.0, 0.0),
+                             AllocationConfig(channel=Channel.STAR))
+    for _ in range(2000):                              # nose-down demand: A_s driven to its lower bound
+        s = law.step(60 * DEG, 0.0, 0.0, 0.0, 0.01, track_yaw=False)
+    assert s.command.a_s == pytest.approx(-0.3) and s.command.pitch_saturated
+    assert law.pitch.i_term == 0.0       # saturated (nu = 36 > 15 deg) from the start: no windup
+    for _ in range(50):                                # error reverses: leaves saturation at once
+        s = law.step(-60 * DEG, 0.0, 0.0, 0.0, 0.01, track_yaw=False)
+    assert s.command.a_s > 0.0

@@ -162,7 +162,7 @@ def parameter_table(channel: str) -> list[Param]:
         Param('auto_arm', False, 'arm at the first fresh estimate (default: wait for the arm service)'),
         # reference
         Param('reference', 'profile', 'reference source', choices=('profile', 'topic', 'fixed')),
-        Param('pitch_setpoint_deg', -20.0, 'fixed pitch setpoint [deg] (REP 103: nose-up < 0); also the '
+        Param('pitch_setpoint_deg', -34.0, 'fixed pitch setpoint [deg] (REP 103: nose-up < 0); also the '
               'topic fallback', low=-90.0, high=90.0),
         Param('yaw_setpoint_deg', 0.0, 'fixed yaw setpoint [deg] (absolute)', low=-180.0, high=180.0),
         Param('track_yaw', False, 'fixed setpoint: run the yaw loop'),
