@@ -1,0 +1,458 @@
+"""``airpulse sim``, ``airpulse fly`` and ``airpulse run``: the main job.
+
+``airpulse sim`` starts ``sim_board``, ``board_bridge`` (pointed at the
+simulated board), ``estimator``, ``attitude_controller``, ``star_cpg`` and
+``recorder``, waits for the graph to form, arms, flies the reference profile
+(default: the pitch steps of the paper's Fig. 5F), disarms, stops every node,
+finalises the bag, prints the summary and writes the report.
+
+``airpulse fly --port URL`` is the same graph against a real board: no
+``sim_board``, ``config/esp32.yaml``, and it refuses to arm without a board
+heartbeat. ``airpulse run NODE`` starts one node as ``ros2 run`` would.
+
+Safety: if a node dies mid-flight the flight is stopped (the controller is
+disarmed if it is alive, the remaining nodes are stopped so the board's servo
+watchdog parks the wings), the user is told which node died, and the bag is
+kept. Ctrl-C stops every node and finalises the bag; nothing is left running.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+from airpulse_bringup.graph import (
+    NODES,
+    ComposedGraph,
+    ProcessGraph,
+    config_file,
+    executable_path,
+    free_tcp_port,
+    graph_environment,
+    pick_domain_id,
+    write_overrides,
+)
+
+ARM_SERVICE = 'arm'
+EXIT_NODE_DIED = 3
+EXIT_LINK_LOST = 4
+EXIT_NO_BOARD = 5
+EXIT_INTERRUPTED = 130
+
+
+class FlightError(RuntimeError):
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
+def _director_class():
+    """The flight director node (imports rclpy lazily: ``airpulse --help`` stays fast)."""
+    from rclpy.node import Node
+    from std_srvs.srv import SetBool
+
+    from airpulse_msgs.msg import ControllerStatus, LinkStatus, Modulation, PowerStatus
+    from airpulse_ros import COMMAND_QOS, STATE_QOS
+
+    class FlightDirector(Node):
+        """Watches the graph during a flight and arms/disarms the controller."""
+
+        def __init__(self, **kwargs):
+            super().__init__('flight_director', **kwargs)
+            self.link: LinkStatus | None = None
+            self.status: ControllerStatus | None = None
+            self.modulation: Modulation | None = None
+            self.power: PowerStatus | None = None
+            self.link_was_up = False
+            self.link_lost = False
+            self.create_subscription(LinkStatus, 'board/link', self._on_link, STATE_QOS)
+            self.create_subscription(ControllerStatus, 'control/status', self._on_status, COMMAND_QOS)
+            self.create_subscription(Modulation, 'control/modulation', self._on_mod, COMMAND_QOS)
+            self.create_subscription(PowerStatus, 'board/power', self._on_power, 10)
+            self.arm_client = self.create_client(SetBool, ARM_SERVICE)
+
+        def _on_link(self, msg):
+            self.link = msg
+            if msg.connected:
+                self.link_was_up = True
+            elif self.link_was_up:
+                self.link_lost = True
+
+        def _on_status(self, msg):
+            self.status = msg
+
+        def _on_mod(self, msg):
+            self.modulation = msg
+
+        def _on_power(self, msg):
+            self.power = msg
+
+        def set_armed(self, armed: bool, timeout: float = 5.0) -> tuple[bool, str]:
+            if not self.arm_client.wait_for_service(timeout_sec=timeout):
+                return False, f'service {self.arm_client.srv_name} not available'
+            done = threading.Event()
+            future = self.arm_client.call_async(SetBool.Request(data=armed))
+            future.add_done_callback(lambda _: done.set())
+            if not done.wait(timeout):
+                return False, 'no answer from the arm service'
+            result = future.result()
+            return bool(result.success), result.message
+
+        def missing_nodes(self, names: list[str]) -> list[str]:
+            present = set(self.get_node_names())
+            return [n for n in names if n not in present]
+
+    return FlightDirector
+
+
+def _spin_director(context):
+    """Create the director in ``context`` and spin it on a background thread."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    director = _director_class()(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(director)
+    thread = threading.Thread(target=_spin_quietly, args=(executor,), daemon=True)
+    thread.start()
+    return director, executor
+
+
+def _spin_quietly(executor):
+    try:
+        executor.spin()
+    except Exception:
+        pass
+
+
+def _wait(predicate, timeout: float, period: float = 0.05) -> bool:
+    """Poll a condition updated by the director's executor thread (bounded)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period)
+    return bool(predicate())
+
+
+class Progress:
+    """A live progress line while the robot flies (rich on a terminal, plain lines otherwise)."""
+
+    def __init__(self, duration: float):
+        from rich.console import Console
+
+        self.duration = duration
+        self.console = Console()
+        self.live = None
+        self._last_plain = 0.0
+        if self.console.is_terminal:
+            from rich.live import Live
+
+            self.live = Live(console=self.console, refresh_per_second=5, transient=False)
+            self.live.start()
+
+    def update(self, t: float, director) -> None:
+        import math
+
+        def deg(x):
+            return f'{math.degrees(x):6.1f}' if x is not None and math.isfinite(x) else '   n/a'
+
+        st, link, pw, mod = director.status, director.link, director.power, director.modulation
+        text = (f't {t:5.1f}/{self.duration:.0f} s | pitch ref {deg(st.pitch_reference if st else None)}'
+                f' slow {deg(st.pitch_feedback if st else None)} deg'
+                f' | yaw ref {deg(st.yaw_reference if st else None)}'
+                f' yaw {deg(st.yaw_feedback if st else None)}'
+                f' | delta_s {deg(mod.delta_s if mod else None)} A_s {mod.a_s if mod else 0:+.2f}'
+                f' | link {link.rx_frame_rate if link else 0:5.0f} fr/s crc {link.crc_errors if link else 0}'
+                f' | {pw.power if pw else 0:4.1f} W'
+                + (' | FAILSAFE ' + st.failsafe_reason if st and st.failsafe else ''))
+        if self.live is not None:
+            self.live.update(text)
+        elif t - self._last_plain >= 2.0:
+            self._last_plain = t
+            print(text, flush=True)
+
+    def close(self):
+        if self.live is not None:
+            self.live.stop()
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--duration', type=float, default=20.0, help='flight time after arming [s] (20)')
+    p.add_argument('--channel', choices=('offset', 'star'), default='offset',
+                   help='modulation channel: stroke offset or STAR (offset)')
+    p.add_argument('--profile', default=None,
+                   help='reference profile of the controller (default: its config, the Fig. 5F pitch steps)')
+    p.add_argument('--bag', type=Path, default=None, help='bag directory (default bags/<kind>-<time>)')
+    p.add_argument('--no-record', action='store_true', help='do not start the recorder')
+    p.add_argument('--no-report', action='store_true', help='do not write the report')
+    p.add_argument('--report-dir', type=Path, default=None, help='report directory (default <bag>/report)')
+    p.add_argument('--composed', action='store_true',
+                   help='all nodes in one process on the EventsExecutor (default: one process per node)')
+    p.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: a random free one)')
+    p.add_argument('--params-file', type=Path, action='append', default=[],
+                   help='extra params file(s), applied after the defaults')
+    p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                   help='override one parameter, e.g. --set star_cpg.servo_rate_hz=200')
+
+
+def _parse_sets(items: list[str]) -> dict[str, dict]:
+    import yaml
+
+    out: dict[str, dict] = {}
+    for item in items:
+        key, sep, value = item.partition('=')
+        node, dot, param = key.partition('.')
+        if not sep or not dot or node not in NODES:
+            raise SystemExit(f'airpulse: --set {item!r}: expected NODE.PARAM=VALUE with NODE one of '
+                             + ', '.join(NODES))
+        out.setdefault(node, {})[param] = yaml.safe_load(value)
+    return out
+
+
+def sim_main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog='airpulse sim', description='Fly the simulated AirPulse closed-loop.')
+    p.add_argument('--port', default=None,
+                   help='use a separately started sim_board at this URL instead of starting one '
+                        '(the swap a real board makes: only the port changes)')
+    _add_common(p)
+    args = p.parse_args(argv)
+    return fly_graph(args, simulated=True, port=args.port)
+
+
+def fly_main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog='airpulse fly', description='Fly the real AirPulse board.')
+    p.add_argument('--port', required=True,
+                   help='board link URL: /dev/ttyUSB0, serial:///dev/ttyUSB0:921600, tcp://127.0.0.1:5760')
+    p.add_argument('--connect-timeout', type=float, default=10.0,
+                   help='seconds to wait for the board heartbeat before refusing to arm (10)')
+    _add_common(p)
+    args = p.parse_args(argv)
+    return fly_graph(args, simulated=False, port=args.port)
+
+
+def fly_graph(args, simulated: bool, port: str | None) -> int:
+    """Fly the graph; ``simulated`` selects config/sim.yaml, and starts a
+    ``sim_board`` unless ``port`` names one already running."""
+    domain_id = args.domain_id if args.domain_id is not None else pick_domain_id()
+    os.environ.update(graph_environment(domain_id))
+    kind = 'sim' if simulated else 'flight'
+    stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
+    bag = (args.bag or Path('bags') / f'{kind}-{args.channel}-{stamp}').resolve()
+    run_dir = Path(f'{bag}.logs')
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+    overrides: dict[str, dict] = {name: {} for name in NODES}
+    start_board = simulated and port is None
+    if start_board:
+        tcp = free_tcp_port()
+        overrides['sim_board']['listen'] = f'tcp://127.0.0.1:{tcp}'
+        port = f'tcp://127.0.0.1:{tcp}'
+    overrides['board_bridge']['port'] = port
+    overrides['attitude_controller']['channel'] = args.channel
+    if args.profile:
+        overrides['attitude_controller']['profile'] = args.profile
+    overrides['recorder']['bag'] = str(bag)
+    for node, params in _parse_sets(args.set).items():
+        overrides[node].update(params)
+    params_files = [config_file('sim' if simulated else 'esp32'), *args.params_file,
+                    write_overrides(run_dir / 'overrides.yaml', overrides)]
+
+    order = (['recorder'] if not args.no_record else []) + (['sim_board'] if start_board else []) + [
+        'board_bridge', 'estimator', 'attitude_controller', 'star_cpg']
+    print(f'airpulse {kind}: ROS_DOMAIN_ID={domain_id} (loopback discovery), '
+          f'{"composed (EventsExecutor)" if args.composed else "one process per node"}, '
+          f'channel {args.channel}, port {port}', flush=True)
+    print(f'  bag: {bag}\n  logs: {run_dir}', flush=True)
+    flight = Flight(args, order, params_files, run_dir, domain_id, simulated)
+    code = flight.run()
+    if code in (0, EXIT_NODE_DIED, EXIT_LINK_LOST, EXIT_INTERRUPTED) and not args.no_record:
+        code = _finish_bag(bag, args, code)
+    return code
+
+
+def _finish_bag(bag: Path, args, code: int) -> int:
+    if not (bag / 'metadata.yaml').is_file():
+        print(f'airpulse: the recorder left no finalised bag at {bag}; try `airpulse bag repair {bag}`',
+              file=sys.stderr)
+        return code or 1
+    print(f'bag kept: {bag}', flush=True)
+    if args.no_report:
+        return code
+    try:
+        from airpulse_bringup.report import write_report
+
+        out = args.report_dir or bag / 'report'
+        summary = write_report(bag, out)
+        print(f'report: {out}')
+        for key, value in summary.items():
+            if not isinstance(value, (dict, list)):
+                print(f'  {key}: {value}')
+    except Exception as exc:  # the flight's outcome stands; say why the report failed
+        print(f'airpulse: report failed: {exc}', file=sys.stderr)
+        return code or 1
+    return code
+
+
+class Flight:
+    """One flight: start the graph, arm, fly, stop, whichever process model."""
+
+    def __init__(self, args, order, params_files, run_dir, domain_id, simulated):
+        self.args = args
+        self.order = order
+        self.params_files = params_files
+        self.run_dir = run_dir
+        self.domain_id = domain_id
+        self.simulated = simulated
+        self.graph = None
+
+    def run(self) -> int:
+        interrupted = threading.Event()
+        previous = signal.signal(signal.SIGTERM, lambda *_: interrupted.set())
+        try:
+            return self._run(interrupted)
+        except KeyboardInterrupt:
+            print('\nairpulse: interrupted; stopping every node', flush=True)
+            return EXIT_INTERRUPTED
+        except FlightError as exc:
+            print(f'airpulse: {exc}', file=sys.stderr, flush=True)
+            return exc.code
+        finally:
+            self._shutdown()
+            signal.signal(signal.SIGTERM, previous)
+
+    def _start_graph(self):
+        import rclpy
+
+        if self.args.composed:
+            self.graph = ComposedGraph(self.domain_id, self.params_files)
+            for exe in self.order:
+                self.graph.start(exe)
+            self.director = _director_class()(context=self.graph.context)
+            self.graph.add_node(self.director)
+            self.graph.spin_in_background()
+        else:
+            self.graph = ProcessGraph(self.run_dir, self.domain_id, self.params_files)
+            for exe in self.order:
+                node = self.graph.start(exe)
+                print(f'  started {exe} (pid {node.proc.pid})', flush=True)
+            self.context = rclpy.Context()
+            rclpy.init(context=self.context, domain_id=self.domain_id)
+            self.director, self.director_executor = _spin_director(self.context)
+
+    def _dead(self) -> list[str]:
+        if self.args.composed:
+            return self.graph.dead()
+        return [n.name for n in self.graph.dead()]
+
+    def _check_alive(self):
+        dead = self._dead()
+        if dead:
+            details = ''
+            if not self.args.composed:
+                details = '\n'.join(f'--- last lines of {n} ---\n{self.graph.tail(n)}' for n in dead)
+            raise FlightError(f'node {", ".join(dead)} died; flight stopped, wings parked by the board '
+                              f'watchdog\n{details}', EXIT_NODE_DIED)
+
+    def _run(self, interrupted: threading.Event) -> int:
+        self._start_graph()
+        names = [e for e in self.order]
+        if not _wait(lambda: not self.director.missing_nodes(names) or bool(self._dead()), 30):
+            raise FlightError('graph did not form within 30 s; missing nodes: '
+                              + ', '.join(self.director.missing_nodes(names)), 1)
+        self._check_alive()
+        connect_timeout = getattr(self.args, 'connect_timeout', 15.0)
+        if not _wait(lambda: (self.director.link is not None and self.director.link.connected)
+                     or bool(self._dead()), connect_timeout):
+            self._check_alive()
+            raise FlightError(f'refusing to arm: no board heartbeat on {self._port()} within '
+                              f'{connect_timeout:.0f} s', EXIT_NO_BOARD)
+        self._check_alive()
+        ok, message = self.director.set_armed(True)
+        if not ok:
+            raise FlightError(f'arming refused: {message}', 1)
+        print(f'armed ({message or "ok"}); flying for {self.args.duration:.0f} s', flush=True)
+        progress = Progress(self.args.duration)
+        start = time.monotonic()
+        try:
+            while (t := time.monotonic() - start) < self.args.duration:
+                if interrupted.is_set():
+                    raise KeyboardInterrupt
+                self._check_alive()
+                if self.director.link_lost:
+                    self.director.set_armed(False, timeout=1.0)
+                    raise FlightError('board link lost (no heartbeat); controller disarmed, flight stopped',
+                                      EXIT_LINK_LOST)
+                progress.update(t, self.director)
+                time.sleep(0.1)
+        finally:
+            progress.close()
+        ok, message = self.director.set_armed(False)
+        print(f'disarmed after {time.monotonic() - start:.1f} s' + ('' if ok else f' ({message})'),
+              flush=True)
+        return 0
+
+    def _port(self) -> str:
+        for f in self.params_files:
+            text = Path(f).read_text()
+            if 'board_bridge' in text and 'port' in text:
+                import yaml
+
+                data = yaml.safe_load(text) or {}
+                port = data.get('board_bridge', {}).get('ros__parameters', {}).get('port')
+                if port:
+                    return port
+        return '?'
+
+    def _shutdown(self):
+        if self.graph is None:
+            return
+        if self.args.composed:
+            self.graph.stop_all()
+            return
+        # Flight nodes first (the CPG stops sending, the board watchdog parks the wings),
+        # the recorder last so the bag holds the whole flight.
+        stop_order = [n for n in reversed(self.order) if n != 'recorder']
+        codes = self.graph.stop_all(stop_order + ['recorder'])
+        try:
+            self.director_executor.shutdown(timeout_sec=2)
+            self.director.destroy_node()
+        except Exception:
+            pass
+        import rclpy
+
+        rclpy.try_shutdown(context=self.context)
+        bad = {n: c for n, c in codes.items() if c not in (0, -2, 130, None)}
+        if bad:
+            print('airpulse: nodes exited with errors: '
+                  + ', '.join(f'{n} ({c})' for n, c in bad.items()), file=sys.stderr, flush=True)
+
+
+def run_main(argv: list[str]) -> int:
+    """``airpulse run [PKG] EXE [args...]``: start one node as ``ros2 run`` would."""
+    if not argv or argv[0] in ('-h', '--help'):
+        print('usage: airpulse run [PACKAGE] EXECUTABLE [--ros-args ...]\n\nexecutables:')
+        for exe, (pkg, _) in NODES.items():
+            print(f'  {pkg} {exe}')
+        return 0
+    args = list(argv)
+    if args[0] in {pkg for pkg, _ in NODES.values()} and len(args) > 1:
+        pkg = args.pop(0)
+        if NODES.get(args[0], (None,))[0] != pkg:
+            print(f'airpulse run: package {pkg!r} has no executable {args[0]!r}', file=sys.stderr)
+            return 2
+    exe = args.pop(0)
+    if exe not in NODES:
+        print(f'airpulse run: unknown executable {exe!r}; one of: ' + ', '.join(NODES), file=sys.stderr)
+        return 2
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.setdefault('ROS_DOMAIN_ID', '42')
+    path = executable_path(exe)
+    os.execve(str(path), [str(path), *args], env)
+    return 0  # not reached

@@ -1,0 +1,274 @@
+"""Starting the AirPulse graph: one process per node, or composed in one process.
+
+The two process models of the architecture note ("Two ways to run, one code
+base"):
+
+- :class:`ProcessGraph` starts each node as its own process, exactly the
+  console script ``ros2 run <pkg> <exe>`` would start, with
+  ``--ros-args --params-file`` for the node defaults and a generated
+  overrides file for what this run changes (ports, bag, channel, profile);
+- :class:`ComposedGraph` instantiates every node class in this process on
+  rclpy's ``EventsExecutor`` (lowest latency), loading the same params files.
+
+Both set ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID``
+of the graph's own (``ros2-from-pypi.md``: discovery must stay on loopback).
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import os
+import random
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+REPO_CONFIG = Path(__file__).resolve().parent.parent / 'config'
+
+# executable -> (package, node module). The node class is the rclpy Node
+# subclass defined in the module (one per module, as in ros2/demos).
+NODES: dict[str, tuple[str, str]] = {
+    'sim_board': ('airpulse_bridge', 'airpulse_bridge.sim_board_node'),
+    'board_bridge': ('airpulse_bridge', 'airpulse_bridge.bridge_node'),
+    'estimator': ('airpulse_estimator', 'airpulse_estimator.estimator_node'),
+    'attitude_controller': ('airpulse_controller', 'airpulse_controller.controller_node'),
+    'star_cpg': ('airpulse_cpg', 'airpulse_cpg.cpg_node'),
+    'recorder': ('airpulse_bringup', 'airpulse_bringup.recorder_node'),
+    'ground_station': ('airpulse_bringup', 'airpulse_bringup.ground_station_node'),
+}
+
+
+def config_file(name: str) -> Path:
+    """``config/<name>.yaml`` of the installed bringup package (or the repo)."""
+    candidates = [REPO_CONFIG / f'{name}.yaml']
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidates.append(Path(get_package_share_directory('airpulse_bringup')) / 'config' / f'{name}.yaml')
+    except Exception:
+        pass
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise FileNotFoundError(f'no params file {name}.yaml in ' + ', '.join(str(c.parent) for c in candidates))
+
+
+def pick_domain_id() -> int:
+    """A ROS_DOMAIN_ID for a new graph (1..101; Fast DDS's default port map)."""
+    return random.randint(1, 101)
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+def graph_environment(domain_id: int, base: dict | None = None) -> dict:
+    env = dict(os.environ if base is None else base)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def executable_path(exe: str) -> Path:
+    """The console script of node ``exe``: beside this interpreter (pip path),
+    else where ``ros2 run`` looks (``<prefix>/lib/<pkg>/<exe>``)."""
+    here = Path(sys.executable).parent / exe
+    if here.is_file():
+        return here
+    pkg = NODES[exe][0]
+    try:
+        from ament_index_python.packages import get_package_prefix
+
+        path = Path(get_package_prefix(pkg)) / 'lib' / pkg / exe
+        if path.is_file():
+            return path
+    except Exception:
+        pass
+    found = shutil.which(exe)
+    if found:
+        return Path(found)
+    raise FileNotFoundError(f'executable {exe!r} of package {pkg!r} not found')
+
+
+def node_class(exe: str):
+    """The Node subclass implementing executable ``exe``."""
+    from rclpy.node import Node
+
+    module = importlib.import_module(NODES[exe][1])
+    classes = [c for _, c in inspect.getmembers(module, inspect.isclass)
+               if issubclass(c, Node) and c is not Node and c.__module__ == module.__name__]
+    if len(classes) != 1:
+        raise RuntimeError(f'{module.__name__}: expected one Node subclass, found {classes}')
+    return classes[0]
+
+
+def write_overrides(path: Path, overrides: dict[str, dict]) -> Path:
+    """A params file with ``overrides[node_name] = {param: value}``."""
+    data = {name: {'ros__parameters': params} for name, params in overrides.items() if params}
+    path.write_text(yaml.safe_dump(data, sort_keys=True) if data else '{}\n')
+    return path
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+    expected_exit: bool = False
+
+
+class ProcessGraph:
+    """Each node its own process, as ``ros2 run`` starts it."""
+
+    def __init__(self, run_dir: Path, domain_id: int, params_files: list[Path]):
+        self.run_dir = run_dir
+        self.domain_id = domain_id
+        self.params_files = params_files
+        self.env = graph_environment(domain_id)
+        self.nodes: dict[str, NodeProcess] = {}
+
+    def start(self, exe: str, extra_ros_args: tuple[str, ...] = ()) -> NodeProcess:
+        cmd = [str(executable_path(exe)), '--ros-args']
+        for f in self.params_files:
+            cmd += ['--params-file', str(f)]
+        cmd += list(extra_ros_args)
+        log_path = self.run_dir / f'{exe}.log'
+        with open(log_path, 'wb') as log:
+            proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                    start_new_session=True)
+        node = NodeProcess(exe, proc, log_path)
+        self.nodes[exe] = node
+        return node
+
+    def dead(self) -> list[NodeProcess]:
+        """Nodes that exited without being asked to."""
+        return [n for n in self.nodes.values() if not n.expected_exit and n.proc.poll() is not None]
+
+    def stop(self, exe: str, sig=signal.SIGINT, timeout: float = 10.0) -> int | None:
+        node = self.nodes.get(exe)
+        if node is None:
+            return None
+        node.expected_exit = True
+        if node.proc.poll() is None:
+            _signal_group(node.proc, sig)
+            try:
+                node.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                _signal_group(node.proc, signal.SIGKILL)
+                node.proc.wait(timeout=5)
+        return node.proc.returncode
+
+    def stop_all(self, order: list[str] | None = None, timeout: float = 10.0) -> dict[str, int | None]:
+        names = order or list(reversed(list(self.nodes)))
+        names += [n for n in self.nodes if n not in names]
+        for name in names:   # signal all first, then wait: shutdown in parallel
+            node = self.nodes[name]
+            node.expected_exit = True
+            if node.proc.poll() is None:
+                _signal_group(node.proc, signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        codes = {}
+        for name in names:
+            node = self.nodes[name]
+            try:
+                node.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _signal_group(node.proc, signal.SIGKILL)
+                node.proc.wait(timeout=5)
+            codes[name] = node.proc.returncode
+        return codes
+
+    def tail(self, exe: str, lines: int = 15) -> str:
+        node = self.nodes.get(exe)
+        if node is None or not node.log_path.exists():
+            return ''
+        return '\n'.join(node.log_path.read_text(errors='replace').splitlines()[-lines:])
+
+
+def _signal_group(proc: subprocess.Popen, sig) -> None:
+    try:
+        os.killpg(proc.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        try:
+            proc.send_signal(sig)
+        except ProcessLookupError:
+            pass
+
+
+class ComposedGraph:
+    """All nodes in this process on one ``EventsExecutor`` thread."""
+
+    def __init__(self, domain_id: int, params_files: list[Path]):
+        import rclpy
+        from rclpy.experimental import EventsExecutor
+
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+        self.domain_id = domain_id
+        self.context = rclpy.Context()
+        args = ['airpulse', '--ros-args']
+        for f in params_files:
+            args += ['--params-file', str(f)]
+        rclpy.init(args=args, context=self.context, domain_id=domain_id)
+        self.executor = EventsExecutor(context=self.context)
+        self.nodes: dict[str, object] = {}
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+
+    def start(self, exe: str) -> object:
+        # Every AirPulse Node subclass forwards **kwargs to rclpy's Node.
+        node = node_class(exe)(context=self.context)
+        self.nodes[exe] = node
+        self.executor.add_node(node)
+        return node
+
+    def add_node(self, node) -> None:
+        self.executor.add_node(node)
+
+    def spin_in_background(self) -> None:
+        def _spin():
+            try:
+                self.executor.spin()
+            except BaseException as exc:  # reported by the flight director
+                self.error = exc
+
+        self._thread = threading.Thread(target=_spin, name='events_executor', daemon=True)
+        self._thread.start()
+
+    def dead(self) -> list[str]:
+        if self._thread is not None and not self._thread.is_alive() and self.error is not None:
+            return ['composed executor']
+        return []
+
+    def stop_all(self) -> None:
+        import rclpy
+
+        for node in reversed(list(self.nodes.values())):
+            close = getattr(node, 'close', None)
+            if close is not None:
+                try:
+                    close()
+                except Exception:
+                    pass
+        self.executor.shutdown(timeout_sec=5)
+        for node in self.nodes.values():
+            try:
+                node.destroy_node()
+            except Exception:
+                pass
+        rclpy.try_shutdown(context=self.context)
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+
