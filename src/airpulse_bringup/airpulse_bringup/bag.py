@@ -245,6 +245,13 @@ class BagWriter:
             self._topics[name] = topic
             self._register(topic)
 
+    def set_offered_qos(self, name: str, offered_qos_profiles: str | Iterable[Any]) -> None:
+        """Replace a topic's offered QoS (publishers came or went): in metadata.yaml and later files."""
+        if not isinstance(offered_qos_profiles, str):
+            offered_qos_profiles = msgdefs.qos_profiles_yaml(offered_qos_profiles)
+        with self._lock:
+            self._topics[topic_name(name)].offered_qos_profiles = offered_qos_profiles
+
     def has_topic(self, name: str) -> bool:
         with self._lock:
             return topic_name(name) in self._topics

@@ -1,0 +1,293 @@
+"""The ``recorder`` node: every topic of the graph into a rosbag2-compatible MCAP bag.
+
+Architecture note, "Recording"; issue 8. The node is a thin layer over
+:class:`airpulse_bringup.bag.BagWriter` (which imports no ROS) and behaves like
+``ros2 bag record -a -s mcap``:
+
+- topics: all topics with at least one publisher (as rosbag2 ``-a``, which
+  includes ``/rosout`` and ``/parameter_events``; hidden topics, a name part
+  starting with ``_``, only with ``include_hidden``), or the ``topics`` list
+  and/or the ``include_regex`` matches, minus the ``exclude_regex`` matches
+  (``re.search``, like rosbag2's ``--regex`` / ``--exclude-regex``);
+- the graph is polled every ``discovery_period_s``, so topics that appear
+  mid-flight are picked up;
+- RAW subscriptions: the CDR bytes are written as they come (no decode and
+  re-encode); log time = reception (system clock, or ROS time with
+  ``use_sim_time``), publish time = the publisher's source timestamp;
+- the subscription QoS adapts to the publishers as rosbag2 does (reliable only
+  if every publisher is, transient-local only if every publisher is), with a
+  deep ``queue_depth``; the publishers' offered QoS are stored in the bag;
+- the bag's chunks are closed at most ``chunk_duration_s`` apart, so a SIGKILL
+  loses about a second; ``airpulse bag repair`` restores the rest;
+- on SIGINT or SIGTERM the recorder keeps taking messages until the topics are
+  quiet (``drain_s`` at most), then writes the summary and ``metadata.yaml``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import re
+import signal
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from airpulse_bringup import msgdefs
+from airpulse_bringup.bag import BagWriter
+from airpulse_ros import run_node
+from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
+
+COMPRESSIONS = ('zstd', 'lz4', 'none')
+
+
+def _regex_problem(value: str) -> str | None:
+    try:
+        re.compile(value)
+    except re.error as exc:
+        return f'a valid Python regular expression ({exc})'
+    return None
+
+
+PARAMS = [
+    Param('bag', '', 'output bag directory; empty: bags/rosbag2_<UTC date-time> in the working directory',
+          read_only=True),
+    Param('include_regex', '', 'record topics whose name matches (re.search); with `topics`: either',
+          read_only=True, validate=_regex_problem),
+    Param('exclude_regex', '', 'never record topics whose name matches (re.search), e.g. "^/rosout$"',
+          read_only=True, validate=_regex_problem),
+    Param('include_hidden', False, 'also record hidden topics (a name part starting with "_")',
+          read_only=True),
+    Param('split_size_mb', 0.0, 'start a new .mcap file at this size [MB]; 0: never', low=0.0, high=1e6,
+          read_only=True),
+    Param('split_duration_s', 0.0, 'start a new .mcap file after this much log time [s]; 0: never',
+          low=0.0, high=1e7, read_only=True),
+    Param('compression', 'zstd', 'MCAP chunk compression', choices=COMPRESSIONS, read_only=True),
+    Param('chunk_duration_s', 1.0, 'close a chunk at least this often [s]: the data a SIGKILL can lose',
+          low=0.01, high=60.0, read_only=True),
+    Param('chunk_size_kb', 768, 'close a chunk at this uncompressed size [KiB]', low=1, high=1_048_576,
+          read_only=True),
+    Param('queue_depth', 1000, 'subscription history depth per topic (keep last)', low=1, high=1_000_000,
+          read_only=True),
+    Param('discovery_period_s', 0.5, 'graph poll period for topics that appear mid-flight [s]',
+          low=0.05, high=60.0, read_only=True),
+    Param('drain_s', 0.5, 'on SIGINT/SIGTERM keep taking messages at most this long [s]', low=0.0, high=10.0,
+          read_only=True),
+]
+
+
+def is_hidden(topic: str) -> bool:
+    """rosbag2's hidden topic rule: a name part starting with an underscore."""
+    return any(part.startswith('_') for part in topic.split('/') if part)
+
+
+def import_message(type_name: str):
+    """The rclpy message class of 'pkg/msg/Type'."""
+    pkg, name = msgdefs.normalize_type(type_name)
+    return getattr(importlib.import_module(f'{pkg}.msg'), name)
+
+
+def adapted_qos(offered, depth: int) -> QoSProfile:
+    """rosbag2's subscription QoS for a topic's offered QoS: reliable only if every publisher
+    is reliable, transient-local only if every publisher is; keep last ``depth``."""
+    offered = list(offered)
+    reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def default_bag_name() -> str:
+    return str(Path('bags') / time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S', time.gmtime()))
+
+
+class RecorderNode(Node):
+    """Record the graph's topics to a rosbag2 (MCAP) bag; see the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__('recorder', **kwargs)
+        self.declare_parameter('topics', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+            description='topics to record (relative names resolved in the node namespace); '
+                        'unset or empty, with no include_regex: all topics', read_only=True))
+        p = declare_parameters(self, PARAMS)
+        try:
+            listed = self.get_parameter('topics').value or []
+        except rclpy.exceptions.ParameterUninitializedException:
+            listed = []
+        self._listed = {self.resolve_topic_name(t) for t in listed if t}
+        self._include = re.compile(p['include_regex']) if p['include_regex'] else None
+        self._exclude = re.compile(p['exclude_regex']) if p['exclude_regex'] else None
+        self._include_hidden = bool(p['include_hidden'])
+        self._depth = int(p['queue_depth'])
+        self._drain_ns = int(p['drain_s'] * 1e9)
+        self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
+
+        path = p['bag'] or default_bag_name()
+        try:
+            self.bag = BagWriter(
+                path, compression=p['compression'], chunk_size=int(p['chunk_size_kb']) * 1024,
+                chunk_duration_s=p['chunk_duration_s'], split_size_bytes=int(p['split_size_mb'] * 1e6),
+                split_duration_s=p['split_duration_s'],
+                custom_data={'recorder': 'airpulse_bringup recorder'})
+        except FileExistsError as exc:
+            raise ParameterRangeError(self.get_name(), 'bag', path, 'a new or empty directory') from exc
+        self.bag_path = self.bag.path
+
+        # topic -> (subscription, type name, its QoS, number of publishers when last polled)
+        self._subs: dict[str, tuple[object, str, QoSProfile, int]] = {}
+        self._skipped: set[str] = set()
+        self.received: dict[str, int] = {}
+        self._last_message_ns = 0
+        self._stop_requested_ns: int | None = None
+        self.on_stopped = None  # called once recording has stopped (main(): shut rclpy down)
+        self.stopped = False
+
+        self.poll_graph()
+        self.create_timer(p['discovery_period_s'], self.poll_graph)
+        self.create_timer(min(0.1, p['chunk_duration_s'] / 4), self._tick)
+        self.get_logger().info(
+            f'recording to {self.bag_path} ({p["compression"]}, chunks <= {p["chunk_duration_s"]} s'
+            + (f', {len(self._listed)} listed topics' if self._listed else '')
+            + (f', include {p["include_regex"]!r}' if self._include else '')
+            + (f', exclude {p["exclude_regex"]!r}' if self._exclude else '') + ')')
+
+    # ---- topic selection ---------------------------------------------------------------------
+
+    def wanted(self, topic: str) -> bool:
+        """Whether ``topic`` (absolute name) is to be recorded by this node's filters."""
+        if self._exclude is not None and self._exclude.search(topic):
+            return False
+        if self._listed or self._include is not None:
+            return topic in self._listed or (self._include is not None and bool(self._include.search(topic)))
+        return self._include_hidden or not is_hidden(topic)
+
+    def poll_graph(self) -> None:
+        """Subscribe new topics (with publishers) that pass the filters; adapt QoS to new publishers."""
+        if self.stopped:
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._skipped or not self.wanted(topic):
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            known = self._subs.get(topic)
+            if known is not None:
+                if len(infos) != known[3]:
+                    self._publishers_changed(topic, infos)
+                continue
+            type_name = types[0]
+            if len(types) > 1:
+                self.get_logger().warning(f'{topic} has several types {types}; recording {type_name}')
+            try:
+                msg_type = import_message(type_name)
+            except (ImportError, AttributeError, ValueError) as exc:
+                self.get_logger().warning(f'not recording {topic}: no Python type {type_name} ({exc})')
+                self._skipped.add(topic)
+                continue
+            offered = [i.qos_profile for i in infos if i.topic_type == type_name]
+            self.bag.add_topic(topic, type_name, offered)
+            self._subscribe(topic, msg_type, type_name, offered, len(infos))
+            self.get_logger().info(f'recording {topic} [{type_name}]')
+
+    def _subscribe(self, topic, msg_type, type_name, offered, n_publishers) -> None:
+        qos = adapted_qos(offered, self._depth)
+        self.received.setdefault(topic, 0)
+        bag_write = self.bag.write
+        received = self.received
+        use_sim_time = self._use_sim_time
+        clock = self.get_clock()
+
+        def on_message(data: bytes, info) -> None:
+            now = clock.now().nanoseconds if use_sim_time else time.time_ns()
+            bag_write(topic, data, now, info.get('source_timestamp') or now,
+                      info.get('publication_sequence_number') or 0)
+            received[topic] += 1
+            self._last_message_ns = now
+
+        sub = self.create_subscription(msg_type, topic, on_message, qos, raw=True)
+        self._subs[topic] = (sub, type_name, qos, n_publishers)
+
+    def _publishers_changed(self, topic, infos) -> None:
+        sub, type_name, qos, _ = self._subs[topic]
+        offered = [i.qos_profile for i in infos if i.topic_type == type_name]
+        self.bag.set_offered_qos(topic, offered)
+        new = adapted_qos(offered, self._depth)
+        if new.reliability != qos.reliability or new.durability != qos.durability:
+            # a best-effort or volatile publisher joined: a stricter subscription would not match it
+            self.get_logger().info(
+                f'{topic}: publishers changed, resubscribing {new.reliability.name.lower()}')
+            self.destroy_subscription(sub)
+            self._subscribe(topic, import_message(type_name), type_name, offered, len(infos))
+        else:
+            self._subs[topic] = (sub, type_name, qos, len(infos))
+
+    # ---- stopping ----------------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        """Stop recording once the topics are quiet (``drain_s`` at most), then finalise."""
+        if self._stop_requested_ns is None:
+            self._stop_requested_ns = time.monotonic_ns()
+
+    def _tick(self) -> None:
+        if self.stopped:
+            return
+        self.bag.flush_if_due()
+        if self._stop_requested_ns is not None:
+            now = time.monotonic_ns()
+            waited = now - self._stop_requested_ns
+            quiet = (time.time_ns() - self._last_message_ns) >= 100_000_000
+            if waited >= self._drain_ns or (quiet and waited >= 100_000_000):
+                self.close()
+                if self.on_stopped is not None:
+                    self.on_stopped()
+
+    def close(self) -> None:
+        """Finalise the bag (summary section, metadata.yaml); idempotent."""
+        if self.stopped:
+            return
+        self.stopped = True
+        for sub, *_ in self._subs.values():
+            try:
+                self.destroy_subscription(sub)
+            except Exception:
+                pass
+        meta = self.bag.close()
+        info = meta['rosbag2_bagfile_information']
+        # the logger may be shut down already: plain stderr
+        print(f'[recorder] {self.bag_path}: {info["message_count"]} messages, {len(self._subs)} topics, '
+              f'{info["duration"]["nanoseconds"] / 1e9:.1f} s', file=sys.stderr, flush=True)
+
+    def install_signal_handlers(self) -> None:
+        """SIGINT and SIGTERM: drain and finalise; a second signal stops at once."""
+        def handler(signum, frame):
+            if self._stop_requested_ns is not None:
+                raise KeyboardInterrupt
+            self.request_stop()
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+        def shutdown():
+            rclpy.try_shutdown(context=self.context)
+        self.on_stopped = shutdown
+
+
+def _make_node() -> RecorderNode:
+    node = RecorderNode()
+    node.install_signal_handlers()
+    return node
+
+
+def main(args=None) -> int:
+    return run_node(_make_node, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

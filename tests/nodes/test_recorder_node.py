@@ -1,0 +1,281 @@
+"""recorder node: a real graph recorded to a rosbag2 MCAP bag, read back by rosbags and mcap_ros2.
+
+Issue 8 acceptance: a graph recorded for 10 s (our custom types and sensor_msgs/Imu published
+by another process at 100 Hz, one topic appearing mid-flight, one latched) is read completely
+by rosbags (AnyReader, the bag's own schemas) and mcap_ros2; counts equal metadata.yaml and
+what the publishers sent; values equal what was published. A SIGKILLed recorder leaves a bag
+readable up to its last second, and `airpulse bag repair` restores metadata.yaml.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.highlevel import AnyReader
+
+from airpulse_bringup import bag
+
+# Publisher process: deterministic values per topic index k, reliable QoS; publishes on a topic
+# only once it has `subs` subscribers (the recorder picked it up); waits for all acks at the end
+# and prints the per-topic counts it sent as JSON.
+PUBLISHER = r'''
+import json, sys, time
+import rclpy
+from rclpy.duration import Duration
+from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy
+from sensor_msgs.msg import Imu
+from airpulse_msgs.msg import Modulation, AttitudeEstimate, CpgState, LinkStatus
+
+rate, duration, late_s, subs = float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+rclpy.init()
+node = rclpy.create_node('test_publishers')
+rel = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+def imu(k):
+    m = Imu(); t = time.time_ns()
+    m.header.stamp.sec, m.header.stamp.nanosec = t // 10**9, t % 10**9
+    m.header.frame_id = 'imu_link'; m.angular_velocity.x = k * 1e-3; m.linear_acceleration.z = 9.81
+    m.orientation_covariance[0] = -1.0
+    return m
+def modulation(k):
+    return Modulation(channel=Modulation.CHANNEL_STAR, armed=(k % 2 == 0), a_s=k * 1e-4, delta_d=-k * 1e-5)
+def attitude(k):
+    return AttitudeEstimate(pitch=-k * 1e-3, pitch_slow=0.5, rls_adaptive=(k % 3 == 0))
+def cpg(k):
+    return CpgState(phase_left=k * 0.1, frequency=8.0, a_clamped=(k % 5 == 0))
+
+link = node.create_publisher(LinkStatus, 'board/link', latched)
+link.publish(LinkStatus(connected=True, port='sim://test', frames_rx=42))
+pubs = {'imu/data_raw': [node.create_publisher(Imu, 'imu/data_raw', rel), imu, 0, False],
+        'control/modulation': [node.create_publisher(Modulation, 'control/modulation', rel), modulation, 0,
+                               False],
+        'cpg/state': [node.create_publisher(CpgState, 'cpg/state', rel), cpg, 0, False]}
+deadline = time.monotonic() + 20
+while not any(p[0].get_subscription_count() >= subs for p in pubs.values()) and time.monotonic() < deadline:
+    time.sleep(0.01)
+print('STARTED', flush=True)
+t0 = time.monotonic(); n = 0
+while True:
+    now = time.monotonic() - t0
+    if now >= duration:
+        break
+    if now >= late_s and 'attitude' not in pubs:
+        pubs['attitude'] = [node.create_publisher(AttitudeEstimate, 'attitude', rel), attitude, 0, False]
+    for p in pubs.values():
+        if not p[3]:
+            p[3] = p[0].get_subscription_count() >= subs   # the recorder has picked the topic up
+        if p[3]:
+            p[0].publish(p[1](p[2])); p[2] += 1
+    n += 1
+    time.sleep(max(0.0, t0 + n / rate - time.monotonic()))
+ok = all(p[0].wait_for_all_acked(Duration(seconds=5)) for p in [*pubs.values(), [link]])
+sent = {name: p[2] for name, p in pubs.items()}
+sent['board/link'] = 1
+print('SENT ' + json.dumps(sent) + (' ACKED' if ok else ' NOT-ACKED'), flush=True)
+node.destroy_node(); rclpy.shutdown()
+'''
+
+
+def _start_publishers(g, rate=100.0, duration=10.0, late_s=2.0, subs=1):
+    args = [str(rate), str(duration), str(late_s), str(subs)]
+    return g.start_command([sys.executable, '-c', PUBLISHER, *args], name='publishers')
+
+
+def _sent(g, proc) -> dict:
+    out = g.output(proc)
+    line = next(ln for ln in out.splitlines() if ln.startswith('SENT '))
+    assert line.endswith(' ACKED'), out
+    return json.loads(line[5:].rsplit(' ', 1)[0])
+
+
+def _meta(path):
+    return yaml.safe_load((Path(path) / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+
+
+def _rosbags(path):
+    out: dict[str, list] = {}
+    with AnyReader([Path(path)]) as reader:
+        for conn, t, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((t, reader.deserialize(raw, conn.msgtype)))
+    return out
+
+
+def _mcap_ros2(path):
+    out: dict[str, list] = {}
+    for f in bag.bag_files(path):
+        with open(f, 'rb') as stream:
+            for _schema, channel, message, msg in make_reader(
+                    stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+                out.setdefault(channel.topic, []).append((message, msg))
+    return out
+
+
+def _wait_exit(g, proc, timeout):
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f'{proc.args[0]} did not finish:\n{g.output(proc)}')
+
+
+def test_records_a_graph_for_10_s_readable_by_rosbags_and_mcap_ros2(ros_graph, tmp_path):
+    g = ros_graph
+    path = tmp_path / 'flight'
+    rec = g.start('recorder', '-p', f'bag:={path}', '-p', 'exclude_regex:=^/(rosout|parameter_events)$',
+                  '-p', 'discovery_period_s:=0.2')
+    assert g.wait_for_node('recorder'), g.output(rec)
+    pubs = _start_publishers(g, duration=10.0, late_s=2.0)
+    _wait_exit(g, pubs, 40)
+    sent = _sent(g, pubs)
+    assert sent['imu/data_raw'] >= 950 and sent['attitude'] >= 600  # 100 Hz for 10 s; late topic ~8 s
+    assert g.stop(rec, signal.SIGTERM) == 0, g.output(rec)   # SIGTERM finalises (drain, summary)
+
+    meta = _meta(path)
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+    assert counts == {'/' + k: v for k, v in sent.items()}, g.output(rec)
+    assert meta['message_count'] == sum(sent.values())
+    types = {t['topic_metadata']['name']: t['topic_metadata']['type']
+             for t in meta['topics_with_message_count']}
+    assert types['/imu/data_raw'] == 'sensor_msgs/msg/Imu'
+    assert types['/attitude'] == 'airpulse_msgs/msg/AttitudeEstimate'
+    qos = {t['topic_metadata']['name']: t['topic_metadata']['offered_qos_profiles']
+           for t in meta['topics_with_message_count']}
+    assert qos['/imu/data_raw'][0]['reliability'] == 'reliable'
+    assert qos['/board/link'][0]['durability'] == 'transient_local'
+    assert 9.0e9 < meta['duration']['nanoseconds'] < 12e9
+
+    for got in (_rosbags(path), _mcap_ros2(path)):
+        assert {k: len(v) for k, v in got.items()} == counts
+    rb = _rosbags(path)
+    for k, (t, m) in enumerate(rb['/imu/data_raw']):
+        assert math.isclose(m.angular_velocity.x, k * 1e-3) and m.header.frame_id == 'imu_link'
+        assert m.orientation_covariance[0] == -1.0 and m.linear_acceleration.z == 9.81
+        stamp = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+        assert 0 <= t - stamp < 2e9   # log time = reception, after the publisher's stamp
+    for k, (_, m) in enumerate(rb['/control/modulation']):
+        assert m.channel == 1 and m.armed == (k % 2 == 0) and math.isclose(m.a_s, k * 1e-4)
+        assert math.isclose(m.delta_d, -k * 1e-5)
+    for k, (_, m) in enumerate(rb['/attitude']):
+        assert math.isclose(m.pitch, -k * 1e-3) and m.rls_adaptive == (k % 3 == 0) and m.pitch_slow == 0.5
+    for k, (_, m) in enumerate(rb['/cpg/state']):
+        assert math.isclose(m.phase_left, k * 0.1) and m.frequency == 8.0 and m.a_clamped == (k % 5 == 0)
+    (_, link), = rb['/board/link']
+    assert link.connected and link.port == 'sim://test' and link.frames_rx == 42
+
+    mr = _mcap_ros2(path)
+    for k, (message, m) in enumerate(mr['/attitude']):
+        assert math.isclose(m.pitch, -k * 1e-3)
+        assert message.publish_time <= message.log_time   # publish time: the publisher's source stamp
+    assert all(math.isclose(m.a_s, k * 1e-4) for k, (_, m) in enumerate(mr['/control/modulation']))
+    with open(path / 'flight_0.mcap', 'rb') as f:
+        summary = make_reader(f).get_summary()
+    chans = {c.topic: c for c in summary.channels.values()}
+    assert 'offered_qos_profiles' in chans['/cpg/state'].metadata
+    assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
+    assert all(ci.compression == 'zstd' for ci in summary.chunk_indexes)
+
+
+def test_sigkill_leaves_all_but_the_last_second_and_repair_restores_metadata(ros_graph, tmp_path):
+    from airpulse_msgs.msg import Modulation
+
+    g = ros_graph
+    path = tmp_path / 'killed'
+    rec = g.start('recorder', '-p', f'bag:={path}', '-p', 'discovery_period_s:=0.2')
+    assert g.wait_for_node('recorder'), g.output(rec)
+    seen = g.collect('control/modulation', Modulation)  # progress; imu/data_raw is gated by the recorder
+    pubs = _start_publishers(g, duration=8.0, late_s=100.0, subs=1)
+    assert g.spin_until(lambda: len(seen) >= 350, timeout=25), g.output(pubs)  # 3.5 s of flight
+    killed_ns = time.time_ns()
+    rec.kill()
+    rec.wait(timeout=5)
+    assert rec.returncode == -signal.SIGKILL
+    assert not (path / 'metadata.yaml').exists()
+
+    lines = []
+    meta = bag.repair(path, log=lines.append)
+    assert 'recovered' in lines[0]
+    assert _meta(path) == meta
+    got = _rosbags(path)
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+    assert {k: len(v) for k, v in got.items() if v} == {k: v for k, v in counts.items() if v}
+    assert '/rosout' in counts and '/control/modulation' in counts   # rosbag2 -a also records /rosout
+    imu = got['/imu/data_raw']
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in imu]
+    # a gap-free prefix of what was sent, up to about one second before the kill
+    assert [m.angular_velocity.x for _, m in imu] == pytest.approx([k * 1e-3 for k in range(len(imu))])
+    assert killed_ns - stamps[-1] < 1.6e9, (killed_ns - stamps[-1]) / 1e9
+    assert len(imu) >= 200
+    assert sum(len(v) for v in _mcap_ros2(path).values()) == meta['message_count']
+    assert bag.main(['info', str(path)]) == 0
+
+
+def test_sigint_with_a_listed_topic_only(ros_graph, tmp_path):
+    g = ros_graph
+    path = tmp_path / 'listed'
+    rec = g.start('recorder', '-p', f'bag:={path}', '-p', 'topics:=[cpg/state]',
+                  '-p', 'discovery_period_s:=0.2')
+    assert g.wait_for_node('recorder'), g.output(rec)
+    pubs = _start_publishers(g, duration=1.0, late_s=100.0, subs=1)
+    _wait_exit(g, pubs, 30)
+    sent = _sent(g, pubs)
+    assert g.stop(rec, signal.SIGINT) == 0, g.output(rec)
+    meta = _meta(path)
+    assert [(t['topic_metadata']['name'], t['message_count']) for t in meta['topics_with_message_count']] == [
+        ('/cpg/state', sent['cpg/state'])]
+    assert sent['cpg/state'] >= 90 and sent['imu/data_raw'] == 0
+
+
+def test_filters_and_bad_parameters(ros_context, tmp_path):
+    from rclpy.parameter import Parameter
+
+    from airpulse_bringup.recorder_node import RecorderNode, adapted_qos, is_hidden
+    from airpulse_ros import ParameterRangeError
+
+    def make(**params):
+        overrides = [Parameter('bag', value=str(tmp_path / f'b{len(list(tmp_path.iterdir()))}'))]
+        overrides += [Parameter(k, value=v) for k, v in params.items()]
+        node = RecorderNode(context=ros_context.context, parameter_overrides=overrides)
+        node.close()
+        node.destroy_node()
+        return node
+
+    node = make()
+    assert node.wanted('/imu/data_raw') and node.wanted('/rosout') and not node.wanted('/a/_action/status')
+    node = make(exclude_regex='^/rosout$', include_hidden=True)
+    assert not node.wanted('/rosout') and node.wanted('/rosout_agg') and node.wanted('/a/_action/status')
+    node = make(topics=['imu/data_raw'], include_regex='^/board/')
+    assert node.wanted('/imu/data_raw') and node.wanted('/board/link') and not node.wanted('/attitude')
+    assert is_hidden('/_x') and not is_hidden('/x_y')
+
+    with pytest.raises(ParameterRangeError, match='include_regex'):
+        make(include_regex='([unclosed')
+    with pytest.raises(ParameterRangeError, match="'compression' = 'gzip'"):
+        make(compression='gzip')
+    with pytest.raises(ParameterRangeError, match='chunk_duration_s'):
+        make(chunk_duration_s=0.0)
+    (tmp_path / 'full').mkdir()
+    (tmp_path / 'full' / 'x').write_text('x')
+    with pytest.raises(ParameterRangeError, match="'bag'"):
+        RecorderNode(context=ros_context.context,
+                     parameter_overrides=[Parameter('bag', value=str(tmp_path / 'full'))])
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    rel = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    assert adapted_qos([rel], 100).reliability == ReliabilityPolicy.RELIABLE
+    assert adapted_qos([rel], 100).durability == DurabilityPolicy.TRANSIENT_LOCAL
+    mixed = adapted_qos([rel, qos_profile_sensor_data], 100)
+    assert mixed.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert mixed.durability == DurabilityPolicy.VOLATILE
+    assert mixed.depth == 100
