@@ -1,0 +1,133 @@
+"""Board clock -> host time mapping (airpulse_bridge.board_clock)."""
+
+import numpy as np
+import pytest
+
+from airpulse_bridge.board_clock import BoardClock
+
+WRAP = 1 << 32
+
+
+def simulate(n=30_000, rate=1000.0, drift_ppm=80.0, board_start_us=5_000_000, host_start_ns=10**15,
+             min_delay_ns=1_500_000, jitter_ns=500_000, read_period_ns=4_000_000, seed=1):
+    """Board samples at ``rate`` on a drifting clock; arrivals = true time + delay, read in bursts.
+
+    Returns (raw board_us (wrapped u32), arrival_ns, true host time of sampling ns).
+    """
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    board_us = board_start_us + np.round(k * 1e6 / rate).astype(np.int64)
+    # board runs fast by drift_ppm: board elapsed = host elapsed * (1 + drift)
+    true_ns = host_start_ns + ((board_us - board_start_us) * 1000 / (1 + drift_ppm * 1e-6)).astype(np.int64)
+    at_host = true_ns + min_delay_ns + rng.exponential(jitter_ns, n).astype(np.int64)
+    # the reader wakes up every read_period (+- jitter) and takes everything that arrived
+    phase = int(rng.integers(read_period_ns))
+    ticks = np.ceil((at_host - host_start_ns - phase) / read_period_ns)
+    reads = ticks * read_period_ns + host_start_ns + phase
+    arrival = np.maximum.accumulate(reads.astype(np.int64) + rng.integers(0, 200_000, n))
+    return board_us % WRAP, arrival, true_ns
+
+
+def run(clock, raw, arrival):
+    return np.array([clock.stamp(int(b), int(a)) for b, a in zip(raw, arrival, strict=True)], dtype=np.int64)
+
+
+@pytest.mark.parametrize('seed,read_period_ns', [(1, 4_000_000), (3, 4_000_000), (4, 1_000_000)])
+def test_stamps_monotonic_jitter_free_and_settle_on_the_envelope(seed, read_period_ns):
+    # 1 kHz samples read every 1 or 4 ms: the delay floor aliases with a 1 ms / 80 ppm = 12.5 s
+    # beat, the hard case for the slope; once two beats are in the window the estimate settles.
+    raw, arrival, true_ns = simulate(n=40_000, seed=seed, read_period_ns=read_period_ns)
+    c = BoardClock()
+    out = run(c, raw, arrival)
+    assert np.all(np.diff(out) > 0)
+    assert np.all(out <= arrival + 2_000_000)
+    d_arr = np.diff(arrival[1000:])
+    assert np.std(d_arr) > 5e5  # arrivals come in bursts of a read: ~ms of jitter
+    # stamps keep the 1 ms sample spacing from the start (after 1 s): corrections are slewed
+    d_out = np.diff(out[1000:])
+    assert np.std(d_out) < 2_000  # < 2 us
+    assert np.max(np.abs(d_out - 1_000_000)) <= 11_000
+    settled = slice(25_000, None)
+    assert np.all(out[settled] <= arrival[settled] + 50_000)  # not after the arrival (50 us)
+    # stamp = sampling time + (nearly) the minimal transport delay, constant
+    err = out[settled] - true_ns[settled]
+    assert np.all(err > 0)
+    assert np.ptp(err) < 200_000  # 0.2 ms
+    assert abs(np.median(err) - 1_500_000) < 300_000
+    assert c.drift * 1e6 == pytest.approx(80.0, abs=10.0)
+    assert c.synced and c.resets == 0
+
+
+def test_negative_drift_and_slow_rate():
+    raw, arrival, true_ns = simulate(n=6000, rate=100.0, drift_ppm=-120.0, read_period_ns=1_000_000, seed=3)
+    c = BoardClock()
+    out = run(c, raw, arrival)
+    assert np.all(np.diff(out) > 0)
+    err = out[2000:] - true_ns[2000:]
+    assert np.ptp(err) < 400_000
+    assert c.drift * 1e6 == pytest.approx(-120.0, abs=25.0)
+
+
+def test_counter_wrap_is_unwrapped():
+    start = WRAP - 3_000_000  # wraps 3 s in
+    raw, arrival, true_ns = simulate(n=10_000, board_start_us=start, read_period_ns=1_000_000, seed=4)
+    assert raw.min() < 1_000_000 < WRAP - 1_000_000 < raw.max()
+    c = BoardClock()
+    out = run(c, raw, arrival)
+    assert c.resets == 0
+    assert np.all(np.diff(out) > 0)
+    i = int(np.argmax(raw < 1_000_000))  # first sample after the wrap
+    around = np.diff(out[i - 50:i + 50])
+    assert np.all(np.abs(around - 1_000_000) < 5_000)
+
+
+def test_board_reboot_restarts_estimate_and_stays_monotonic():
+    # (USB full-speed frames: the host reads every 1 ms)
+    raw1, arr1, true1 = simulate(n=5000, board_start_us=900_000_000, read_period_ns=1_000_000, seed=5)
+    # reboot: 0.8 s of silence, the counter restarts near zero
+    raw2, arr2, true2 = simulate(n=5000, board_start_us=200_000, host_start_ns=int(true1[-1]) + 800_000_000,
+                                 read_period_ns=1_000_000, seed=6)
+    c = BoardClock()
+    out = run(c, np.concatenate([raw1, raw2]), np.concatenate([arr1, arr2]))
+    assert c.resets == 1
+    assert np.all(np.diff(out) > 0)
+    # Until the envelope has seen a full beat of sample vs read phase (1 ms / 80 ppm = 12.5 s), the
+    # offset is known to within one read period: stamp - sampling time in [min delay, + 1 ms + margin]
+    err2 = out[5000:] - true2
+    assert np.all((err2 > 1_400_000) & (err2 < 2_800_000))
+    assert np.std(np.diff(out[5000 + 1000:])) < 10_000
+
+
+def test_reboot_that_looks_like_a_small_forward_step_is_detected():
+    # counter near the wrap, then the board reboots: modular delta is small and forward,
+    # but 2 s of host time passed: inconsistent, so the estimate restarts
+    raw1, arr1, true1 = simulate(n=2000, board_start_us=WRAP - 2_001_000, read_period_ns=1_000_000, seed=7)
+    raw2, arr2, true2 = simulate(n=2000, board_start_us=0, host_start_ns=int(true1[-1]) + 2_000_000_000,
+                                 read_period_ns=1_000_000, seed=8)
+    c = BoardClock()
+    out = run(c, np.concatenate([raw1, raw2]), np.concatenate([arr1, arr2]))
+    assert c.resets == 1
+    assert np.all(np.diff(out) > 0)
+    err2 = out[2000:] - true2
+    assert np.all((err2 > 1_400_000) & (err2 < 2_800_000))
+
+
+def test_mixed_sensors_share_the_clock():
+    raw, arrival, true_ns = simulate(n=4000, seed=9)
+    c = BoardClock()
+    imu = run(c, raw, arrival)
+    # a slower sensor sampled at the same instants as every 10th IMU sample, arriving a bit later
+    c2 = BoardClock()
+    mixed = []
+    for i, (b, a) in enumerate(zip(raw, arrival, strict=True)):
+        mixed.append(c2.stamp(int(b), int(a)))
+        if i % 10 == 0:
+            mixed.append(c2.stamp(int(b), int(a) + 100_000))
+    mixed = np.array(mixed)
+    assert np.all(np.diff(mixed) >= 0) and np.all(np.diff(imu) > 0)
+    assert abs(np.median(mixed[-100:]) - np.median(imu[-91:])) < 2_000_000
+
+
+def test_bad_wrap_bits():
+    with pytest.raises(ValueError, match='wrap_bits'):
+        BoardClock(wrap_bits=4)
