@@ -112,20 +112,24 @@ def test_reboot_that_looks_like_a_small_forward_step_is_detected():
     assert np.all((err2 > 1_400_000) & (err2 < 2_800_000))
 
 
-def test_mixed_sensors_share_the_clock():
-    raw, arrival, true_ns = simulate(n=4000, seed=9)
+def test_mixed_sensors_out_of_order_share_the_clock():
+    raw, arrival, true_ns = simulate(n=6000, read_period_ns=1_000_000, seed=9)
     c = BoardClock()
-    imu = run(c, raw, arrival)
-    # a slower sensor sampled at the same instants as every 10th IMU sample, arriving a bit later
-    c2 = BoardClock()
-    mixed = []
+    imu, mag, mag_true = [], [], []
     for i, (b, a) in enumerate(zip(raw, arrival, strict=True)):
-        mixed.append(c2.stamp(int(b), int(a)))
-        if i % 10 == 0:
-            mixed.append(c2.stamp(int(b), int(a) + 100_000))
-    mixed = np.array(mixed)
-    assert np.all(np.diff(mixed) >= 0) and np.all(np.diff(imu) > 0)
-    assert abs(np.median(mixed[-100:]) - np.median(imu[-91:])) < 2_000_000
+        imu.append(c.stamp(int(b), int(a), stream=0x10))
+        if i % 10 == 5:
+            # a magnetometer sample taken 3 ms before this IMU sample, sent after it
+            mag.append(c.stamp((int(b) - 3000) % WRAP, int(a) + 50_000, stream=0x11))
+            mag_true.append(true_ns[i] - 3_000_000)
+    imu, mag = np.array(imu), np.array(mag)
+    assert c.resets == 0
+    assert np.all(np.diff(imu) > 0) and np.all(np.diff(mag) > 0)
+    assert np.std(np.diff(imu[1000:])) < 2_000
+    # the older sample is stamped at its own sampling time (same offset as the IMU), not bumped
+    err_mag = mag[200:] - np.array(mag_true[200:])
+    err_imu = imu[2005::10][:len(err_mag)] - true_ns[2005::10][:len(err_mag)]
+    assert np.all(np.abs(err_mag - err_imu) < 50_000)
 
 
 def test_bad_wrap_bits():

@@ -76,7 +76,7 @@ class BoardClock:
         self.resets = 0
         """Estimator restarts after reboots or jumps (the first sample is not counted)."""
         self.samples = 0
-        self._last_out: int | None = None
+        self._last_out: dict[int, int] = {}
         self._restart()
 
     # ----------------------------------------------------------------- state
@@ -143,30 +143,43 @@ class BoardClock:
         self._a = min(b.r_min - d * (b.board_ns - b_ref) for b in bins)
 
     # ----------------------------------------------------------------- main entry
-    def stamp(self, board_us: int, arrival_ns: int) -> int:
-        """Host time [ns] at which the sample stamped ``board_us`` was taken."""
+    def stamp(self, board_us: int, arrival_ns: int, stream: int = 0) -> int:
+        """Host time [ns] at which the sample stamped ``board_us`` was taken.
+
+        ``stream`` names a sensor stream (e.g. the message id): stamps never go
+        backwards within a stream. Sensors share the board clock, so a sample
+        may be older than the newest one seen (a slow sensor sent late); such a
+        sample (less than ``reset_threshold_s`` older) is mapped with the
+        current estimate without moving it.
+        """
         raw = int(board_us) % self._modulo
         arrival_ns = int(arrival_ns)
         self.samples += 1
+        newest = True
+        board_ns = 0
         if self._last_raw is not None:
             delta = (raw - self._last_raw) % self._modulo
-            if delta >= self._modulo // 2:  # backwards: reboot (or reordering we cannot trust)
+            if delta < self._modulo // 2:
+                board_ns = self._board_ns + delta * 1000
+            else:
+                board_ns = self._board_ns - (self._modulo - delta) * 1000
+                newest = False
+            if (not newest and self._board_ns - board_ns > self._reset_ns) or \
+                    abs(arrival_ns - board_ns - self._target(board_ns)) > self._reset_ns:
+                # backwards beyond any reordering (reboot), or a jump inconsistent with host
+                # time (reboot near the wrap, a long gap, a host clock step): start again
                 self.resets += 1
                 self._restart()
-            else:
-                board_ns = self._board_ns + delta * 1000
-                if abs(arrival_ns - board_ns - self._target(board_ns)) > self._reset_ns:
-                    self.resets += 1  # jump inconsistent with host time: reboot, long gap, clock step
-                    self._restart()
-                else:
-                    self._board_ns = board_ns
         if self._last_raw is None:
-            # (re)start: board time origin at this sample
-            self._board_ns = 0
-            self._start_board_ns = 0
-        self._last_raw = raw
-        b = self._board_ns
+            board_ns = 0  # (re)start: board time origin at this sample
+            newest = True
+        b = board_ns
         r = arrival_ns - b
+        if not newest:
+            out = b + int(round(min(self.offset_ns, float(r) + self._late_ns)))
+            return self._monotonic(stream, out)
+        self._board_ns = b
+        self._last_raw = raw
 
         # lower envelope per bin
         idx = b // self._bin_ns
@@ -191,9 +204,11 @@ class BoardClock:
             applied = min(applied, float(r) + self._late_ns)
         self._applied = applied
         self._last_board_for_slew = b
+        return self._monotonic(stream, b + int(round(applied)))
 
-        out = b + int(round(applied))
-        if self._last_out is not None and out <= self._last_out:
-            out = self._last_out + 1
-        self._last_out = out
+    def _monotonic(self, stream: int, out: int) -> int:
+        last = self._last_out.get(stream)
+        if last is not None and out <= last:
+            out = last + 1
+        self._last_out[stream] = out
         return out
