@@ -1,0 +1,208 @@
+"""The sim_board physics plant (ROS-free) against the paper's numbers.
+
+Paper: Results "Wing-body inertial coupling", "Mapping forces and torques",
+"Demonstration of undulatory free flight" (accelerometer 1.594 +- 0.816 g,
+peak 5.475 g; pitch undulation approaching 70 deg), appendix
+"Experimental force-torque mapping" (~3.5 / ~2.1 mN m vs ~21 / ~15 mN m).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from airpulse_bridge.plant import (
+    NOMINAL_AMPLITUDE_RAD,
+    NOMINAL_FREQUENCY_HZ,
+    Plant,
+    PlantParams,
+    ServoCalibration,
+    servo_step,
+    star_phase_command,
+)
+
+DEG = math.pi / 180.0
+PAPER_ACC_MEAN_G, PAPER_ACC_STD_G, PAPER_ACC_PEAK_G = 1.594, 0.816, 5.475
+
+
+def fly_open_loop(duration=10.0, delta_s=0.0, a_s=0.0, delta_d=0.0, a_d=0.0, plant=None):
+    """Fly the nominal rhythm through the servo pulses at 100 Hz; record at 100 Hz."""
+    plant = plant or Plant()
+    zeta = NOMINAL_AMPLITUDE_RAD
+    left = star_phase_command(zeta, delta_s - delta_d, a_s - a_d, NOMINAL_FREQUENCY_HZ)
+    right = star_phase_command(zeta, delta_s + delta_d, a_s + a_d, NOMINAL_FREQUENCY_HZ)
+    cal = plant.calibration
+    per_cmd = int(round(0.01 / plant.p.dt))
+    rows = []
+    for k in range(int(duration * 100)):
+        t = k * 0.01
+        plant.set_servo_pulses(cal.angle_to_pulse(left(t), 0), cal.angle_to_pulse(right(t), 1))
+        plant.step(per_cmd)
+        s = plant.state()
+        rows.append((s.t, *s.euler, *s.specific_force))
+    return np.array(rows)
+
+
+@pytest.fixture(scope='module')
+def nominal_flight():
+    return fly_open_loop(12.0)
+
+
+def test_open_loop_pitch_undulation_40_to_80_deg_at_flapping_frequency(nominal_flight):
+    r = nominal_flight[600:]
+    pitch = np.degrees(r[:, 2])
+    n = int(round(100 / NOMINAL_FREQUENCY_HZ))
+    pp = [np.ptp(pitch[i:i + n]) for i in range(0, len(pitch) - n, n)]
+    assert 40.0 <= np.median(pp) <= 80.0
+    spec = np.abs(np.fft.rfft(pitch - pitch.mean()))
+    freqs = np.fft.rfftfreq(len(pitch), 0.01)
+    assert abs(freqs[np.argmax(spec)] - NOMINAL_FREQUENCY_HZ) < 0.2
+    # a trim attitude in the flights' range (Target_pitch -34..-6 deg, nose up)
+    assert -34.0 <= pitch.mean() <= -6.0
+
+
+def test_open_loop_accelerometer_statistics_of_the_paper_flight_order(nominal_flight):
+    acc = nominal_flight[600:, 4:7] / 9.81
+    mag = np.linalg.norm(acc, axis=1)
+    assert 0.5 <= mag.mean() / PAPER_ACC_MEAN_G <= 2.0
+    assert 0.5 <= mag.std() / PAPER_ACC_STD_G <= 2.0
+    assert 0.5 <= mag.max() / PAPER_ACC_PEAK_G <= 2.0
+    assert np.all(np.isfinite(nominal_flight))
+
+
+@pytest.fixture(scope='module')
+def rig():
+    return Plant()
+
+
+def _pitch_moment(rig, delta=0.0, a=0.0, zeta=NOMINAL_AMPLITUDE_RAD, f=NOMINAL_FREQUENCY_HZ):
+    cmd = star_phase_command(zeta, delta, a, f)
+    _, m = rig.cycle_average_wrench(cmd, cmd, frequency_hz=f)
+    return m[1]
+
+
+def test_symmetric_offset_up_gives_monotonic_nose_down_moment(rig):
+    deltas = np.array([-15, -7.5, 0, 7.5, 15]) * DEG
+    my = np.array([_pitch_moment(rig, delta=d) for d in deltas])
+    assert np.all(np.diff(my) > 0)          # REP 103: +My = nose down
+    assert 0.010 <= np.ptp(my) <= 0.040     # paper ~21 mN m over the sweep
+
+
+def test_symmetric_star_positive_gives_monotonic_nose_up_moment(rig):
+    a_values = np.array([-0.3, -0.15, 0.0, 0.15, 0.3])
+    my = np.array([_pitch_moment(rig, a=a) for a in a_values])
+    assert np.all(np.diff(my) < 0)
+    assert 0.007 <= np.ptp(my) <= 0.030     # paper ~15 mN m
+
+
+def test_amplitude_and_frequency_change_mainly_body_x_force_small_pitch_moment(rig):
+    offs = [_pitch_moment(rig, delta=d) for d in (-15 * DEG, 15 * DEG)]
+    amps = []
+    fx = []
+    for z in (40 * DEG, 55 * DEG, 70 * DEG):
+        cmd = star_phase_command(z, 0.0, 0.0, NOMINAL_FREQUENCY_HZ)
+        F, M = rig.cycle_average_wrench(cmd, cmd)
+        amps.append(M[1])
+        fx.append(F[0])
+    freqs = [_pitch_moment(rig, f=f) for f in (2.5, 3.25, 4.0)]
+    assert np.all(np.diff(fx) > 0)           # more amplitude, more body-x force
+    assert np.ptp(amps) < 0.5 * abs(offs[1] - offs[0])
+    assert np.ptp(freqs) < 0.5 * abs(offs[1] - offs[0])
+
+
+@pytest.mark.parametrize('channel', ['offset', 'star'])
+def test_differential_inputs_roll_dominant_and_turn_the_heading(rig, channel):
+    zeta = NOMINAL_AMPLITUDE_RAD
+    if channel == 'offset':
+        u = 8 * DEG
+        left = star_phase_command(zeta, -u, 0.0, NOMINAL_FREQUENCY_HZ)
+        right = star_phase_command(zeta, u, 0.0, NOMINAL_FREQUENCY_HZ)
+    else:
+        u = 0.1
+        left = star_phase_command(zeta, 0.0, -u, NOMINAL_FREQUENCY_HZ)
+        right = star_phase_command(zeta, 0.0, u, NOMINAL_FREQUENCY_HZ)
+    _, m = rig.cycle_average_wrench(left, right)
+    assert abs(m[0]) > 2 * abs(m[2])         # dominant roll, minor yaw
+    kw = {'delta_d': u} if channel == 'offset' else {'a_d': u}
+    r = fly_open_loop(6.0, **kw)
+    yaw = np.unwrap(r[:, 3])
+    turn = yaw[-1] - yaw[200]
+    # delta_d > 0 (right wing higher, less force): right roll, clockwise turn;
+    # A_d > 0 (right wing faster downstroke, more force): left roll, counter-clockwise
+    if channel == 'offset':
+        assert m[0] > 0 and turn < -10 * DEG
+    else:
+        assert m[0] < 0 and turn > 10 * DEG
+
+
+def test_servo_first_order_lag_and_rate_limit():
+    p = PlantParams()
+    a, r = 0.0, 0.0
+    a, r = servo_step(a, r, 1.0, p, 0.001)
+    assert r == pytest.approx(p.servo_rate_max)   # a step saturates the rate
+    a, r = 0.0, 0.0
+    a, r = servo_step(a, r, 0.001, p, 0.001)
+    assert a == pytest.approx(0.001 * (1 - math.exp(-0.001 / p.servo_tau)))
+
+
+def test_servo_calibration_mirrored_and_inverse():
+    cal = ServoCalibration()
+    for i in (0, 1):
+        assert cal.pulse_to_angle(cal.angle_to_pulse(0.3, i), i) == pytest.approx(0.3)
+    assert cal.angle_to_pulse(0.2, 0) - 1500 == pytest.approx(1500 - cal.angle_to_pulse(0.2, 1))
+
+
+def test_neutral_pulses_park_wings_and_nothing_is_nan():
+    plant = Plant()
+    plant.set_servo_pulses(1500, 1500)
+    plant.step(2000)
+    s = plant.state()
+    assert s.wing_angle == pytest.approx((0.0, 0.0), abs=1e-6)
+    assert all(math.isfinite(v) for v in (*s.position, *s.omega, *s.specific_force))
+
+
+def test_servo_power_about_6_w_at_the_nominal_rhythm_and_idle_when_parked():
+    from airpulse_bridge.sim_sensors import PowerModel
+    plant = Plant()
+    fly_open_loop(6.0, plant=plant)
+    power = PowerModel().mean_power_of(plant)
+    assert 5.5 <= power <= 6.5                  # paper 5.87-6.04 W
+    parked = Plant()
+    parked.set_servo_pulses(1500, 1500)
+    parked.step(1000)
+    assert PowerModel().mean_power_of(parked) < 3.0
+
+
+def test_imu_saturates_at_16_g_and_2000_dps_and_samples_at_its_rate():
+    from airpulse_bridge.sim_sensors import ACCEL_RANGE, GYRO_RANGE, Imu
+    imu = Imu(rate_hz=250.0, seed=4)
+    imu.accumulate((500.0, 0.0, -500.0), (100.0, -100.0, 0.0))
+    s = imu.sample(0.004)
+    assert s.accel[0] == pytest.approx(ACCEL_RANGE) and s.accel[2] == pytest.approx(-ACCEL_RANGE)
+    assert s.gyro[0] == pytest.approx(GYRO_RANGE) and s.gyro[1] == pytest.approx(-GYRO_RANGE)
+    assert imu.saturated == 1
+    assert not imu.due(0.0079) and imu.due(0.008)
+    with pytest.raises(ValueError, match='rate_hz'):
+        Imu(rate_hz=2000.0)
+
+
+def test_imu_noise_and_bias_are_small_and_seeded():
+    from airpulse_bridge.sim_sensors import Imu
+    a = Imu(seed=7)
+    b = Imu(seed=7)
+    sa = [a.sample(0.01 * (k + 1)) for k in range(200) if not a.accumulate((0, 0, 9.81), (0, 0, 0))]
+    sb = [b.sample(0.01 * (k + 1)) for k in range(200) if not b.accumulate((0, 0, 9.81), (0, 0, 0))]
+    z = np.array([s.accel[2] for s in sa])
+    assert [s.accel for s in sa] == [s.accel for s in sb]
+    assert abs(z.mean() - 9.81) < 0.15 and 0.01 < z.std() < 0.1
+
+
+def test_parked_wings_lose_the_support_and_the_robot_falls():
+    plant = Plant()
+    fly_open_loop(3.0, plant=plant)
+    z0 = plant.state().position[2]
+    plant.set_servo_pulses(1500, 1500)
+    plant.step(int(1.0 / plant.p.dt))
+    assert plant.state().position[2] < z0 - 0.3
