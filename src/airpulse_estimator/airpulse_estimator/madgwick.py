@@ -38,6 +38,10 @@ from airpulse_estimator.rls import HarmonicRLS
 WORLD_FRAMES = ('enu', 'nwu', 'ned')
 _INF = math.inf
 _ZERO3 = (0.0, 0.0, 0.0)
+# Squared gradient norm below which the correction step is skipped: Madgwick normalises the
+# gradient (eq. 44), so at the exact solution a rounding residual (|s| ~ 1e-16) would otherwise
+# become a full beta*dt step in an arbitrary direction (a jitter of ~beta*dt on noise-free input).
+_SN_MIN = 1e-24
 
 
 def quat_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -254,7 +258,7 @@ class Madgwick:
             s2 = -_2q0 * f0 + _2q3 * f1 - 2.0 * _2q2 * f2
             s3 = _2q1 * f0 + _2q2 * f1
             sn = s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3
-            if sn > 0.0:
+            if sn > _SN_MIN:
                 sn = sn ** -0.5
                 s0 *= sn
                 s1 *= sn
@@ -352,7 +356,7 @@ class Madgwick:
                     + (by * q0 - 2.0 * bx * q3 + bz * q1) * u0 + (bz * q2 - bx * q0 - 2.0 * by * q3) * u1
                     + (bx * q1 + by * q2) * u2)
         sn = s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3
-        if sn > 0.0:
+        if sn > _SN_MIN:
             sn = sn ** -0.5
             s0 *= sn
             s1 *= sn
