@@ -106,6 +106,7 @@ class Link:
         self._write_timeout = write_timeout
         self._read_chunk = read_chunk
         self._lock = threading.Lock()
+        self._encode_lock = threading.Lock()  # sequence numbers leave in the order they were given
         self._port: serial.SerialBase | None = None
         self._stop = threading.Event()
         self._broken = threading.Event()
@@ -174,8 +175,10 @@ class Link:
         return True
 
     def send_message(self, msg: protocol.Message) -> bool:
-        """Encode ``msg`` with this link's per-stream sequence counters and send it."""
-        return self.send(self.encoder.encode(msg))
+        """Encode ``msg`` with this link's per-stream sequence counters and send it (any thread)."""
+        with self._encode_lock:
+            frame = self.encoder.encode(msg)
+            return self.send(frame)
 
     # ------------------------------------------------------------------ thread
     def _notify(self, callback, *args) -> None:

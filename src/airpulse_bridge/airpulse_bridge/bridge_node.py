@@ -1,0 +1,466 @@
+"""``board_bridge``: the host side of the board link (docs/protocol.md) as a ROS 2 node.
+
+Thin layer over the ROS-free cores :mod:`airpulse_bridge.protocol` (codec),
+:mod:`airpulse_bridge.link` (self-healing port thread on pyserial's
+``serial_for_url``) and :mod:`airpulse_bridge.board_clock` (board µs clock ->
+host time). The board is the paper's flight board (Methods, "Fabrication of
+robot components"): ICM-42688-P IMU, BMM350 magnetometer, BMP390L barometer,
+INA219 per-servo current, two PWM wing servos, ELRS override; or ``sim_board``.
+
+Frames are read and decoded in the link thread (the executor never blocks on
+the port); sensor messages are published from there at once.
+
+Topics
+- out ``imu/data_raw`` (sensor_msgs/Imu, SENSOR_QOS): accel [m/s^2], gyro
+  [rad/s], body FLU; ``orientation_covariance[0] = -1`` (no orientation).
+  ``header.stamp``: the board sample time mapped onto the node clock.
+- out ``imu/mag`` (sensor_msgs/MagneticField, SENSOR_QOS) [T].
+- out ``baro/pressure`` (sensor_msgs/FluidPressure, SENSOR_QOS) [Pa].
+- out ``board/power`` (airpulse_msgs/PowerStatus, STATE_QOS).
+- out ``board/rc`` (airpulse_msgs/RcStatus, STATE_QOS).
+- out ``board/link`` (airpulse_msgs/LinkStatus, STATE_QOS latched): every
+  ``status_period`` and at once when ``connected`` changes.
+- out ``diagnostics`` (diagnostic_msgs/DiagnosticArray): link counters, clock
+  estimate, IMU-in -> SERVO_CMD-out latency p50/p99.
+- in  ``servo/command`` (airpulse_msgs/ServoCommand, COMMAND_QOS): forwarded as
+  SERVO_CMD at once; its ``armed`` flag (while commands keep coming, within
+  ``connection_timeout``) is the host's arm request in the host HEARTBEAT.
+- board TEXT -> this node's logger at the board's level.
+
+``connected`` = the port is open and a board HEARTBEAT arrived within
+``connection_timeout``. When the port vanishes the link keeps retrying every
+``retry_period`` and reconnects when it returns.
+
+Latency instrumentation: the monotonic arrival time of each IMU frame is kept
+under the stamp published for it; a ServoCommand whose ``source_stamp`` equals
+such a stamp records ``imu_stamp_ns,arrival_ns,sent_ns`` (the first command
+per IMU sample), appended as CSV to ``latency_log`` when set.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections import OrderedDict, deque
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from sensor_msgs.msg import FluidPressure, Imu, MagneticField
+
+from airpulse_bridge import protocol as proto
+from airpulse_bridge.board_clock import BoardClock
+from airpulse_bridge.link import DEFAULT_BAUDRATE, Link, parse_port_url
+from airpulse_msgs.msg import LinkStatus, PowerStatus, RcStatus, ServoCommand
+from airpulse_ros import COMMAND_QOS, SENSOR_QOS, STATE_QOS, run_node
+from airpulse_ros.params import Param, declare_parameters
+from airpulse_ros.stamps import ns_to_stamp, stamp_to_ns
+
+HOST_FIRMWARE = 'airpulse-host'
+IMU_ARRIVALS_KEPT = 8192  # IMU stamps remembered for latency matching (8 s at 1 kHz)
+
+
+def _check_port(value) -> str | None:
+    try:
+        parse_port_url(value)
+    except ValueError as exc:
+        return f'a device path, serial://PATH:BAUD, tcp://HOST:PORT or loop:// ({exc})'
+    return None
+
+
+PARAMS = [
+    Param('port', 'tcp://127.0.0.1:5760',
+          'board link URL: /dev/ttyUSB0, serial:///dev/ttyUSB0:921600, tcp://127.0.0.1:5760, loop://',
+          read_only=True, validate=_check_port),
+    Param('baudrate', DEFAULT_BAUDRATE, 'baud rate for a bare device path (serial:// URLs carry their own)',
+          low=50, high=20_000_000, read_only=True),
+    Param('heartbeat_period', 0.2, 'host HEARTBEAT period [s]', low=0.01, high=5.0),
+    Param('connection_timeout', 0.5, 'board declared lost after this long without its HEARTBEAT [s]',
+          low=0.05, high=30.0),
+    Param('retry_period', 0.2, 'period of re-open attempts while the port is missing [s]',
+          low=0.01, high=10.0, read_only=True),
+    Param('status_period', 0.2, 'board/link publication period; rates are over it [s]', low=0.02, high=10.0),
+    Param('diagnostics_period', 1.0, 'diagnostics publication period [s]', low=0.1, high=60.0),
+    Param('imu_frame_id', 'imu_link', 'frame_id of imu/data_raw (IMU aligned with body FLU)'),
+    Param('mag_frame_id', 'imu_link', 'frame_id of imu/mag'),
+    Param('baro_frame_id', 'imu_link', 'frame_id of baro/pressure'),
+    Param('board_frame_id', 'base_link', 'frame_id of board/power, board/rc, board/link'),
+    Param('linear_acceleration_stddev', 0.0, 'accel noise stddev [m/s^2] for the covariance (0: unknown)',
+          low=0.0, high=100.0),
+    Param('angular_velocity_stddev', 0.0, 'gyro noise stddev [rad/s] for the covariance (0: unknown)',
+          low=0.0, high=100.0),
+    Param('magnetic_field_stddev', 0.0, 'magnetometer noise stddev [T] for the covariance (0: unknown)',
+          low=0.0, high=1.0),
+    Param('pressure_stddev', 0.0, 'barometer noise stddev [Pa] for the variance (0: unknown)',
+          low=0.0, high=1e4),
+    Param('latency_log', '', 'CSV path appended with imu_stamp_ns,arrival_ns,sent_ns (empty: off)',
+          read_only=True),
+]
+
+_TEXT_LEVELS = ((proto.LEVEL_FATAL, 'fatal'), (proto.LEVEL_ERROR, 'error'), (proto.LEVEL_WARN, 'warning'),
+                (proto.LEVEL_INFO, 'info'), (0, 'debug'))
+
+
+def _diag3(stddev: float) -> list[float]:
+    v = stddev * stddev
+    return [v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, v]
+
+
+class BoardBridge(Node):
+    """The ``board_bridge`` node (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('board_bridge', **kwargs)
+        self.p = declare_parameters(self, PARAMS)
+        self.add_post_set_parameters_callback(self._on_params)  # after the range checks passed
+        self._closed = False
+        self._lock = threading.Lock()
+        self._start_mono = time.monotonic_ns()
+
+        # board state (written by the link thread, read by timers)
+        self._hb_mono: int | None = None
+        self._board_hb: proto.Heartbeat | None = None
+        self._board_uptime_ms: int | None = None
+        self._connected = False
+        self._port_open = False
+        self._arm_request = False
+        self._last_servo_mono: int | None = None
+        self.clock_map = BoardClock()
+        self.invalid_logged = 0
+
+        # latency instrumentation
+        self._imu_arrivals: OrderedDict[int, int] = OrderedDict()
+        self.latency_records: deque[tuple[int, int, int]] = deque(maxlen=100_000)
+        self._latency_ns: deque[int] = deque(maxlen=10_000)
+        self._latency_file = None
+        if self.p['latency_log']:
+            self._latency_file = open(self.p['latency_log'], 'a', encoding='ascii')  # noqa: SIM115
+
+        # publishers
+        self.imu_pub = self.create_publisher(Imu, 'imu/data_raw', SENSOR_QOS)
+        self.mag_pub = self.create_publisher(MagneticField, 'imu/mag', SENSOR_QOS)
+        self.baro_pub = self.create_publisher(FluidPressure, 'baro/pressure', SENSOR_QOS)
+        self.power_pub = self.create_publisher(PowerStatus, 'board/power', STATE_QOS)
+        self.rc_pub = self.create_publisher(RcStatus, 'board/rc', STATE_QOS)
+        self.link_pub = self.create_publisher(LinkStatus, 'board/link', STATE_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self.create_subscription(ServoCommand, 'servo/command', self._on_servo, COMMAND_QOS)
+
+        self._prev = (time.monotonic(), 0, 0, 0)  # t, frames_rx, bytes_rx, bytes_tx
+        self._rates = (0.0, 0.0, 0.0)
+        self._last_status = 0.0
+        self._make_timers()
+
+        self.link = Link(self.p['port'], self._on_messages, self._on_open, self._on_close,
+                         default_baudrate=self.p['baudrate'], retry_period=self.p['retry_period'])
+        self._publish_status()  # latched: disconnected until the board's first heartbeat
+        self.link.start()
+        self.get_logger().info(f'board link {self.p["port"]}: waiting for the board '
+                               f'(heartbeat {self.p["heartbeat_period"]} s, '
+                               f'timeout {self.p["connection_timeout"]} s)')
+
+    # ------------------------------------------------------------------ parameters / timers
+    def _make_timers(self) -> None:
+        for name in ('_hb_timer', '_watch_timer', '_diag_timer'):
+            t = getattr(self, name, None)
+            if t is not None:
+                self.destroy_timer(t)
+        self._hb_timer = self.create_timer(self.p['heartbeat_period'], self._send_heartbeat)
+        watch = min(0.05, self.p['connection_timeout'] / 4, self.p['status_period'])
+        self._watch_timer = self.create_timer(watch, self._watch)
+        self._diag_timer = self.create_timer(self.p['diagnostics_period'], self._publish_diagnostics)
+
+    def _on_params(self, changes) -> None:
+        retime = False
+        for c in changes:
+            if c.name in self.p:
+                self.p[c.name] = c.value
+                retime |= c.name in ('heartbeat_period', 'connection_timeout', 'status_period',
+                                     'diagnostics_period')
+        if retime and hasattr(self, '_hb_timer'):
+            self._make_timers()
+
+    # ------------------------------------------------------------------ link thread
+    def _on_open(self) -> None:
+        self.clock_map.reset()
+        with self._lock:
+            self._port_open = True
+        self.get_logger().info(f'port {self.p["port"]} open' +
+                               (f' (reconnect {self.link.reconnects})' if self.link.reconnects else ''))
+
+    def _on_close(self, reason: str) -> None:
+        with self._lock:
+            self._port_open = False
+        if not self._closed:
+            self.get_logger().warning(f'port {self.p["port"]} closed: {reason}; retrying every '
+                                      f'{self.p["retry_period"]} s')
+
+    def _on_messages(self, pairs, arrival_mono: int) -> None:
+        if self._closed:
+            return
+        # arrival on the node clock (ROS time), read right after the port read
+        arrival = arrival_mono + (self.get_clock().now().nanoseconds - time.monotonic_ns())
+        for _seq, m in pairs:
+            t = type(m)
+            if t is proto.Imu:
+                self._publish_imu(m, arrival, arrival_mono)
+            elif t is proto.Heartbeat:
+                self._on_board_heartbeat(m, arrival_mono)
+            elif t is proto.Mag:
+                self._publish_mag(m, arrival)
+            elif t is proto.Baro:
+                self._publish_baro(m, arrival)
+            elif t is proto.Power:
+                self._publish_power(m, arrival)
+            elif t is proto.Rc:
+                self._publish_rc(m, arrival)
+            elif t is proto.Text:
+                self._log_text(m)
+            # SERVO_CMD from the board side: not ours (e.g. loop:// echo); ignored
+
+    def _publish_imu(self, m: proto.Imu, arrival: int, arrival_mono: int) -> None:
+        stamp = self.clock_map.stamp(m.timestamp_us, arrival, proto.Imu.MSG_ID)
+        msg = Imu()
+        msg.header.stamp = ns_to_stamp(stamp)
+        msg.header.frame_id = self.p['imu_frame_id']
+        msg.orientation_covariance[0] = -1.0
+        a, g = m.accel, m.gyro
+        msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = a
+        msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = g
+        msg.linear_acceleration_covariance = _diag3(self.p['linear_acceleration_stddev'])
+        msg.angular_velocity_covariance = _diag3(self.p['angular_velocity_stddev'])
+        with self._lock:
+            arr = self._imu_arrivals
+            arr[stamp] = arrival_mono
+            if len(arr) > IMU_ARRIVALS_KEPT:
+                arr.popitem(last=False)
+        self.imu_pub.publish(msg)
+
+    def _publish_mag(self, m: proto.Mag, arrival: int) -> None:
+        msg = MagneticField()
+        msg.header.stamp = ns_to_stamp(self.clock_map.stamp(m.timestamp_us, arrival, proto.Mag.MSG_ID))
+        msg.header.frame_id = self.p['mag_frame_id']
+        msg.magnetic_field.x, msg.magnetic_field.y, msg.magnetic_field.z = m.magnetic_field
+        msg.magnetic_field_covariance = _diag3(self.p['magnetic_field_stddev'])
+        self.mag_pub.publish(msg)
+
+    def _publish_baro(self, m: proto.Baro, arrival: int) -> None:
+        msg = FluidPressure()
+        msg.header.stamp = ns_to_stamp(self.clock_map.stamp(m.timestamp_us, arrival, proto.Baro.MSG_ID))
+        msg.header.frame_id = self.p['baro_frame_id']
+        msg.fluid_pressure = m.pressure
+        msg.variance = self.p['pressure_stddev'] ** 2
+        self.baro_pub.publish(msg)
+
+    def _publish_power(self, m: proto.Power, arrival: int) -> None:
+        msg = PowerStatus()
+        msg.header.stamp = ns_to_stamp(self.clock_map.stamp(m.timestamp_us, arrival, proto.Power.MSG_ID))
+        msg.header.frame_id = self.p['board_frame_id']
+        msg.bus_voltage = m.bus_voltage
+        msg.servo_current = [float(c) for c in m.servo_current]
+        msg.power = m.bus_voltage * (m.servo_current[0] + m.servo_current[1])
+        self.power_pub.publish(msg)
+
+    def _publish_rc(self, m: proto.Rc, arrival: int) -> None:
+        msg = RcStatus()
+        msg.header.stamp = ns_to_stamp(self.clock_map.stamp(m.timestamp_us, arrival, proto.Rc.MSG_ID))
+        msg.header.frame_id = self.p['board_frame_id']
+        msg.override_active = m.override_active
+        msg.channels = list(m.channels)
+        self.rc_pub.publish(msg)
+
+    def _on_board_heartbeat(self, m: proto.Heartbeat, arrival_mono: int) -> None:
+        if m.sender != proto.SENDER_BOARD:
+            return  # our own heartbeat echoed (loop://) or a misconfigured peer
+        prev = self._board_hb
+        with self._lock:
+            rebooted = self._board_uptime_ms is not None and m.uptime_ms < self._board_uptime_ms
+            self._board_uptime_ms = m.uptime_ms
+            self._board_hb = m
+            self._hb_mono = arrival_mono
+        if rebooted:
+            self.get_logger().warning(f'board rebooted (uptime {m.uptime_ms} ms)')
+        if m.protocol_version != proto.PROTOCOL_VERSION and (prev is None or prev.protocol_version
+                                                             != m.protocol_version):
+            self.get_logger().error(f'board speaks protocol {m.protocol_version}, this host '
+                                    f'{proto.PROTOCOL_VERSION}')
+        if prev is not None and m.watchdog_tripped and not prev.watchdog_tripped:
+            self.get_logger().warning('board servo watchdog tripped: wings parked')
+        if prev is not None and m.rc_override != prev.rc_override:
+            self.get_logger().warning('RC override ' + ('active: the pilot has the wings'
+                                                        if m.rc_override else 'released'))
+
+    def _log_text(self, m: proto.Text) -> None:
+        log = self.get_logger()
+        for level, name in _TEXT_LEVELS:
+            if m.level >= level:
+                getattr(log, name)(f'board: {m.text}')
+                return
+
+    # ------------------------------------------------------------------ executor side
+    def _on_servo(self, msg: ServoCommand) -> None:
+        now = time.monotonic_ns()
+        with self._lock:
+            self._arm_request = bool(msg.armed)
+            self._last_servo_mono = now
+        try:
+            cmd = proto.ServoCmd(sequence=int(msg.sequence) & 0xFFFFFFFF, armed=bool(msg.armed),
+                                 pulse_us=(int(msg.pulse_us[0]), int(msg.pulse_us[1])))
+        except (IndexError, ValueError) as exc:
+            self.get_logger().error(f'servo/command refused: {exc}')
+            return
+        if not self.link.send_message(cmd):
+            return
+        sent = time.monotonic_ns()
+        key = stamp_to_ns(msg.source_stamp)
+        with self._lock:
+            arrival = self._imu_arrivals.pop(key, None)
+        if arrival is not None:
+            self.latency_records.append((key, arrival, sent))
+            self._latency_ns.append(sent - arrival)
+            if self._latency_file is not None:
+                self._latency_file.write(f'{key},{arrival},{sent}\n')
+
+    def _send_heartbeat(self) -> None:
+        now = time.monotonic_ns()
+        timeout_ns = self.p['connection_timeout'] * 1e9
+        with self._lock:
+            arm = (self._arm_request and self._last_servo_mono is not None
+                   and now - self._last_servo_mono <= timeout_ns)
+        uptime_ms = ((now - self._start_mono) // 1_000_000) % (1 << 32)
+        self.link.send_message(proto.Heartbeat(sender=proto.SENDER_HOST, armed=arm, uptime_ms=uptime_ms,
+                                               firmware_version=HOST_FIRMWARE))
+
+    def heartbeat_age(self) -> float:
+        """Seconds since the last board heartbeat; inf if none."""
+        hb = self._hb_mono
+        return math.inf if hb is None else (time.monotonic_ns() - hb) / 1e9
+
+    def _watch(self) -> None:
+        age = self.heartbeat_age()
+        connected = self._port_open and age <= self.p['connection_timeout']
+        changed = connected != self._connected
+        self._connected = connected
+        if changed:
+            if connected:
+                hb = self._board_hb
+                self.get_logger().info(f'board connected: protocol {hb.protocol_version}, '
+                                       f'firmware {hb.firmware_version!r}')
+            else:
+                why = 'port closed' if not self._port_open else f'no heartbeat for {age:.2f} s'
+                self.get_logger().warning(f'board lost: {why}')
+        now = time.monotonic()
+        if changed or now - self._last_status >= self.p['status_period']:
+            self._publish_status()
+
+    def _publish_status(self) -> None:
+        now = time.monotonic()
+        st = self.link.decoder.stats if hasattr(self, 'link') else proto.DecoderStats()
+        link = getattr(self, 'link', None)
+        frames_rx = st.frames
+        bytes_rx = link.bytes_rx if link else 0
+        bytes_tx = link.bytes_tx if link else 0
+        t0, f0, r0, x0 = self._prev
+        dt = now - t0
+        if dt >= 0.5 * self.p['status_period']:
+            self._rates = ((frames_rx - f0) / dt, (bytes_rx - r0) / dt, (bytes_tx - x0) / dt)
+            self._prev = (now, frames_rx, bytes_rx, bytes_tx)
+        self._last_status = now
+        msg = LinkStatus()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self.p['board_frame_id']
+        msg.connected = self._connected
+        msg.port = self.p['port']
+        msg.reconnects = link.reconnects if link else 0
+        msg.frames_rx = frames_rx
+        msg.frames_tx = link.frames_tx if link else 0
+        msg.crc_errors = st.crc_errors
+        msg.framing_errors = st.framing_errors
+        msg.unknown_messages = st.unknown_messages
+        msg.dropped_sequence = st.dropped_sequence
+        msg.bytes_rx = bytes_rx
+        msg.bytes_tx = bytes_tx
+        msg.rx_frame_rate, msg.rx_byte_rate, msg.tx_byte_rate = self._rates
+        msg.heartbeat_age = self.heartbeat_age()
+        hb = self._board_hb
+        if hb is not None:
+            msg.protocol_version = hb.protocol_version
+            msg.firmware_version = hb.firmware_version
+            msg.board_armed = hb.armed
+            msg.watchdog_tripped = hb.watchdog_tripped
+        self.link_pub.publish(msg)
+
+    def latency_percentiles(self) -> tuple[float, float, int]:
+        """(p50, p99) of IMU arrival -> SERVO_CMD sent [s] over the recent samples, and their count."""
+        lat = np.fromiter(self._latency_ns, dtype=np.int64) if self._latency_ns else None
+        if lat is None:
+            return math.nan, math.nan, 0
+        p50, p99 = np.percentile(lat, [50, 99]) / 1e9
+        return float(p50), float(p99), len(lat)
+
+    def _publish_diagnostics(self) -> None:
+        st = self.link.decoder.stats
+        p50, p99, n = self.latency_percentiles()
+        s = DiagnosticStatus()
+        s.name = 'board_bridge: link'
+        s.hardware_id = self.p['port']
+        if self._connected:
+            s.level, s.message = DiagnosticStatus.OK, 'connected'
+        elif self._port_open:
+            s.level, s.message = DiagnosticStatus.WARN, 'port open, no board heartbeat'
+        else:
+            s.level, s.message = DiagnosticStatus.ERROR, f'port not open: {self.link.last_error}'
+        values = {
+            'connected': self._connected, 'port_open': self._port_open,
+            'heartbeat_age_s': f'{self.heartbeat_age():.3f}', 'reconnects': self.link.reconnects,
+            'frames_rx': st.frames, 'frames_tx': self.link.frames_tx, 'tx_errors': self.link.tx_errors,
+            'crc_errors': st.crc_errors, 'cobs_errors': st.cobs_errors, 'length_errors': st.length_errors,
+            'oversize_errors': st.oversize_errors, 'unknown_id': st.unknown_id,
+            'bad_version': st.bad_version, 'invalid_values': st.invalid_values,
+            'dropped_sequence': st.dropped_sequence, 'bytes_rx': self.link.bytes_rx,
+            'bytes_tx': self.link.bytes_tx,
+            'clock_offset_s': f'{self.clock_map.offset_ns / 1e9:.6f}',
+            'clock_drift_ppm': f'{self.clock_map.drift * 1e6:.2f}', 'clock_resets': self.clock_map.resets,
+            'latency_samples': n, 'latency_p50_ms': f'{p50 * 1e3:.3f}', 'latency_p99_ms': f'{p99 * 1e3:.3f}',
+        }
+        s.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [s]
+        self.diag_pub.publish(arr)
+        if self._latency_file is not None:
+            self._latency_file.flush()
+        if st.invalid_values > self.invalid_logged:
+            self.get_logger().warning(f'{st.invalid_values - self.invalid_logged} board frames with '
+                                      'non-finite values dropped')
+            self.invalid_logged = st.invalid_values
+
+    # ------------------------------------------------------------------ shutdown
+    def close(self) -> None:
+        """Stop the link thread and flush the latency log (idempotent; run_node calls it)."""
+        if self._closed:
+            return
+        self._closed = True
+        self.link.stop()
+        if self._latency_file is not None:
+            self._latency_file.flush()
+            self._latency_file.close()
+            self._latency_file = None
+        p50, p99, n = self.latency_percentiles()
+        if n:
+            self.get_logger().info(f'IMU arrival -> SERVO_CMD sent: p50 {p50 * 1e3:.3f} ms, '
+                                   f'p99 {p99 * 1e3:.3f} ms over {n} samples')
+
+    def destroy_node(self):
+        self.close()
+        return super().destroy_node()
+
+
+def main(args=None):
+    return run_node(BoardBridge, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

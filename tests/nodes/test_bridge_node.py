@@ -1,0 +1,328 @@
+"""board_bridge node over a real pty pair and a local TCP socket; the test plays the board."""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import socket
+import threading
+import time
+import tty
+
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import FluidPressure, Imu, MagneticField
+
+from airpulse_bridge import protocol as p
+from airpulse_bridge.bridge_node import BoardBridge
+from airpulse_msgs.msg import LinkStatus, PowerStatus, RcStatus, ServoCommand
+from airpulse_ros import COMMAND_QOS, STATE_QOS, ParameterRangeError
+from airpulse_ros.stamps import stamp_to_ns
+
+
+class PtyPort:
+    """The board end of a pty pair; the bridge opens the slave through a stable symlink."""
+
+    def __init__(self, path):
+        self.path = path
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        os.symlink(os.ttyname(self.slave), str(path) + '.tmp')
+        os.replace(str(path) + '.tmp', path)
+
+    @property
+    def url(self):
+        return str(self.path)
+
+    def fileno(self):
+        return self.master
+
+    def write(self, data):
+        try:
+            os.write(self.master, data)
+        except (BlockingIOError, OSError):
+            pass  # nobody reading (bridge between opens): the bytes are lost, as on a wire
+
+    def read(self):
+        try:
+            return os.read(self.master, 65536)
+        except (BlockingIOError, OSError):
+            return b''
+
+    def close(self):
+        os.unlink(self.path)
+        os.close(self.master)
+        os.close(self.slave)
+
+
+class TcpPort:
+    """A TCP server on 127.0.0.1 playing the board; the bridge connects to it."""
+
+    def __init__(self, port=0):
+        self.srv = socket.socket()
+        self.srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.srv.bind(('127.0.0.1', port))
+        self.srv.listen(1)
+        self.srv.setblocking(False)
+        self.port = self.srv.getsockname()[1]
+        self.conn = None
+
+    @property
+    def url(self):
+        return f'tcp://127.0.0.1:{self.port}'
+
+    def fileno(self):
+        return self.conn.fileno() if self.conn is not None else self.srv.fileno()
+
+    def write(self, data):
+        if self.conn is not None:
+            try:
+                self.conn.sendall(data)
+            except OSError:
+                pass
+
+    def read(self):
+        if self.conn is None:
+            try:
+                self.conn, _ = self.srv.accept()
+                self.conn.setblocking(True)
+                self.conn.settimeout(1.0)
+            except BlockingIOError:
+                pass
+            return b''
+        try:
+            data = self.conn.recv(65536)
+        except OSError:
+            data = b''
+        if not data:
+            self.conn.close()
+            self.conn = None
+        return data
+
+    def close(self):
+        if self.conn is not None:
+            self.conn.close()
+        self.srv.close()
+
+
+class FakeBoard:
+    """Plays the board with our codec: sends heartbeats when enabled, decodes what the host sends."""
+
+    def __init__(self, port, heartbeats=False, uptime_ms=0):
+        self.port = port
+        self.enc = p.Encoder()
+        self.dec = p.Decoder()
+        self.rx: list = []
+        self.heartbeats = heartbeats
+        self.intact_sent = 0
+        self.uptime_ms = uptime_ms
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self):
+        last_hb = 0.0
+        while not self._stop.is_set():
+            r, _, _ = select.select([self.port.fileno()], [], [], 0.01)
+            if r:
+                data = self.port.read()
+                msgs = self.dec.feed(data)
+                with self._lock:
+                    self.rx += msgs
+            if self.heartbeats and time.monotonic() - last_hb >= 0.05:
+                last_hb = time.monotonic()
+                self.uptime_ms += 50
+                self.send(p.Heartbeat(sender=p.SENDER_BOARD, armed=False, uptime_ms=self.uptime_ms,
+                                      firmware_version='fake-board-1'))
+
+    def send(self, msg):
+        with self._lock:
+            self.port.write(self.enc.encode(msg))
+            self.intact_sent += 1
+
+    def send_raw(self, data):
+        with self._lock:
+            self.port.write(data)
+
+    def corrupted(self, msg):
+        """The next frame of ``msg``'s stream with one payload byte damaged (its seq is consumed)."""
+        frame = bytearray(self.enc.encode(msg))
+        frame[8] ^= 0x5A
+        return bytes(frame)
+
+    def received(self, cls):
+        with self._lock:
+            return [m for m in self.rx if isinstance(m, cls)]
+
+    def close(self):
+        self._stop.set()
+        self._t.join(2)
+        self.port.close()
+
+
+def make_port(kind, tmp_path, previous=None):
+    if kind == 'pty':
+        return PtyPort(tmp_path / 'board')
+    return TcpPort(previous.port if previous is not None else 0)
+
+
+def make_bridge(ctx, url, tmp_path, **extra):
+    params = {'port': url, 'heartbeat_period': 0.05, 'status_period': 0.05, 'retry_period': 0.1,
+              'connection_timeout': 0.5, 'latency_log': str(tmp_path / 'latency.csv'), **extra}
+    node = BoardBridge(context=ctx.context,
+                       parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    ctx.add_node(node)
+    return node
+
+
+# best effort like SENSOR_QOS, but deep enough that a burst of test frames is not overwritten
+SENSOR_SUB = QoSProfile(depth=200, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+class Probe:
+    def __init__(self, ctx):
+        self.node = ctx.create_node('probe')
+        n = self.node
+        self.link: list[LinkStatus] = []
+        self.imu: list[Imu] = []
+        self.mag: list[MagneticField] = []
+        self.baro: list[FluidPressure] = []
+        self.power: list[PowerStatus] = []
+        self.rc: list[RcStatus] = []
+        n.create_subscription(LinkStatus, 'board/link', self.link.append, STATE_QOS)
+        n.create_subscription(Imu, 'imu/data_raw', self.imu.append, SENSOR_SUB)
+        n.create_subscription(MagneticField, 'imu/mag', self.mag.append, SENSOR_SUB)
+        n.create_subscription(FluidPressure, 'baro/pressure', self.baro.append, SENSOR_SUB)
+        n.create_subscription(PowerStatus, 'board/power', self.power.append, 10)
+        n.create_subscription(RcStatus, 'board/rc', self.rc.append, STATE_QOS)
+        self.servo = n.create_publisher(ServoCommand, 'servo/command', COMMAND_QOS)
+
+    def connected(self):
+        return bool(self.link) and self.link[-1].connected
+
+
+IMU = [p.Imu(1_000_000 + 1000 * i, (0.25 * i, -9.75, 0.5), (0.125, -0.25, 30.0 + i), 25.0) for i in range(10)]
+
+
+@pytest.mark.parametrize('kind', ['pty', 'tcp'])
+def test_bridge_end_to_end_with_reconnect(ros_context, tmp_path, kind):
+    ctx = ros_context
+    port = make_port(kind, tmp_path)
+    board = FakeBoard(port)
+    probe = Probe(ctx)
+    node = make_bridge(ctx, port.url, tmp_path)
+    try:
+        # latched status: disconnected until the board's first heartbeat
+        assert ctx.spin_until(lambda: probe.link and not probe.link[-1].connected, 10)
+        assert math.isinf(probe.link[-1].heartbeat_age)
+        assert ctx.spin_until(lambda: node.link.is_open, 5)
+        assert ctx.spin_until(lambda: node.imu_pub.get_subscription_count() >= 1
+                              and node.link_pub.get_subscription_count() >= 1
+                              and probe.servo.get_subscription_count() >= 1, 10)
+        board.heartbeats = True
+        assert ctx.spin_until(probe.connected, 3)
+        st = probe.link[-1]
+        assert st.firmware_version == 'fake-board-1' and st.protocol_version == p.PROTOCOL_VERSION
+        assert st.port == port.url
+
+        # board -> host: every sensor stream
+        for m in IMU:
+            board.send(m)
+        board.send(p.Mag(1_002_000, (2.0e-5, -1.0e-6, -4.5e-5)))
+        board.send(p.Baro(1_003_000, 101325.0, 21.5))
+        board.send(p.Power(1_004_000, 8.25, (0.5, 0.25)))
+        board.send(p.Rc(1_005_000, True, (1500, 1000, 2000)))
+        board.send(p.Text(1_006_000, p.LEVEL_WARN, 'fake board says hi'))
+        assert ctx.spin_until(lambda: len(probe.imu) == 10 and probe.mag and probe.baro and probe.power
+                              and probe.rc, 5)
+        for got, sent in zip(probe.imu, IMU, strict=True):
+            a, w = got.linear_acceleration, got.angular_velocity
+            assert (a.x, a.y, a.z) == sent.accel
+            assert (w.x, w.y, w.z) == sent.gyro
+            assert got.orientation_covariance[0] == -1.0
+            assert got.header.frame_id == 'imu_link'
+        stamps = [stamp_to_ns(m.header.stamp) for m in probe.imu]
+        assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
+        now = node.get_clock().now().nanoseconds
+        assert 0 <= now - stamps[-1] < 5e9
+        assert (probe.mag[0].magnetic_field.x, probe.mag[0].magnetic_field.z) == (
+            pytest.approx(2.0e-5, rel=1e-6), pytest.approx(-4.5e-5, rel=1e-6))
+        assert probe.baro[0].fluid_pressure == 101325.0
+        assert probe.power[0].bus_voltage == 8.25 and list(probe.power[0].servo_current) == [0.5, 0.25]
+        assert probe.power[0].power == pytest.approx(8.25 * 0.75)
+        assert probe.rc[0].override_active and list(probe.rc[0].channels) == [1500, 1000, 2000]
+
+        # host -> board: heartbeats and SERVO_CMD, with the latency record
+        assert board.received(p.Heartbeat)
+        assert all(h.sender == p.SENDER_HOST and not h.armed for h in board.received(p.Heartbeat))
+        cmd = ServoCommand(sequence=5, armed=True, pulse_us=[1100, 1900])
+        cmd.source_stamp = probe.imu[3].header.stamp
+        probe.servo.publish(cmd)
+        assert ctx.spin_until(lambda: board.received(p.ServoCmd), 3)
+        assert board.received(p.ServoCmd) == [p.ServoCmd(5, True, (1100, 1900))]
+        n_hb = len(board.received(p.Heartbeat))
+        assert ctx.spin_until(lambda: any(h.armed for h in board.received(p.Heartbeat)[n_hb:]), 3)
+        assert [r[0] for r in node.latency_records] == [stamps[3]]
+        key, arrival, sent = node.latency_records[0]
+        assert 0 < sent - arrival < 5e9
+
+        # corrupted frames are counted, not published; the sequence gap they leave is reported
+        for i in range(3):
+            board.send_raw(board.corrupted(p.Imu(2_000_000 + i)))
+        board.send(p.Imu(2_010_000, (0.0, 0.0, 9.75), (0.0, 0.0, 0.0), 25.0))
+        assert ctx.spin_until(lambda: len(probe.imu) == 11 and probe.link[-1].crc_errors == 3, 3)
+        assert ctx.spin_until(lambda: node.link.decoder.stats.frames == board.intact_sent, 3)
+        st = probe.link[-1]
+        assert st.crc_errors == 3 and st.dropped_sequence == 3
+        assert st.framing_errors == 0 and st.unknown_messages == 0
+        assert st.frames_tx > 0 and st.bytes_tx > 0 and st.bytes_rx > 0 and st.rx_frame_rate > 0
+
+        # unplug: the link goes down; plug back in: reconnected within 1 s of the return
+        board.close()
+        assert ctx.spin_until(lambda: not probe.link[-1].connected, 3)
+        port = make_port(kind, tmp_path, port)
+        board = FakeBoard(port, heartbeats=True, uptime_ms=0)
+        t_back = time.monotonic()
+        assert ctx.spin_until(probe.connected, 2)
+        assert time.monotonic() - t_back < 1.0
+        assert probe.link[-1].reconnects == 1
+        board.send(p.Imu(5_000, (1.0, 2.0, 3.0), (0.5, 0.25, 0.125), 20.0))
+        assert ctx.spin_until(lambda: len(probe.imu) == 12, 3)
+        assert stamp_to_ns(probe.imu[-1].header.stamp) > stamps[-1]  # the board clock restarted
+        assert ctx.spin_until(lambda: len(board.received(p.Heartbeat)) >= 2, 3)
+    finally:
+        node.close()
+        board.close()
+    lines = (tmp_path / 'latency.csv').read_text().splitlines()
+    assert lines == [f'{key},{arrival},{sent}']
+
+
+def test_board_declared_lost_after_timeout(ros_context, tmp_path):
+    ctx = ros_context
+    port = PtyPort(tmp_path / 'board')
+    board = FakeBoard(port, heartbeats=True)
+    probe = Probe(ctx)
+    node = make_bridge(ctx, port.url, tmp_path, connection_timeout=0.3)
+    try:
+        assert ctx.spin_until(probe.connected, 10)
+        board.heartbeats = False
+        t0 = time.monotonic()
+        assert ctx.spin_until(lambda: not probe.link[-1].connected, 3)
+        assert 0.2 < time.monotonic() - t0 < 1.0
+        assert probe.link[-1].heartbeat_age >= 0.3
+        assert node.link.is_open  # the port itself is still fine
+        board.heartbeats = True
+        assert ctx.spin_until(probe.connected, 2)
+    finally:
+        node.close()
+        board.close()
+
+
+def test_bad_port_refused_at_start(ros_context, tmp_path):
+    with pytest.raises(ParameterRangeError, match="'port'.*udp"):
+        BoardBridge(context=ros_context.context,
+                    parameter_overrides=[Parameter('port', value='udp://127.0.0.1:14550')])
