@@ -1,0 +1,156 @@
+"""identify: closed-loop continuous-time OE identification (paper Methods
+"Closed-loop system identification"), on synthetic data of a known model and on
+the paper's own flight log."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from airpulse_bringup import identify as ident
+from tests.tools.test_bag_reader import stamp, write_test_bag
+
+SHARED = Path(__file__).resolve().parents[2].parent / 'shared'
+LOG = SHARED / 'data' / 'flight_logs' / 'pitch_offset_trial2.csv'
+
+DT = 0.01
+TRUE_POLES = np.array([-8.0, -1.0 + 3.0j, -1.0 - 3.0j])
+TRUE_ZEROS = np.array([-2.0, -5.0])
+TRUE_DELAY = 7
+
+
+def _true_model():
+    den = np.real(np.poly(TRUE_POLES))
+    num = 0.9 * np.poly(TRUE_ZEROS) * den[-1] / np.prod(TRUE_ZEROS)
+    return num, den
+
+
+def _reference(n=2000, seed=1):
+    """Piecewise-constant pitch reference between -34 and -6 deg (like the legacy flights)."""
+    rng = np.random.default_rng(seed)
+    levels = rng.uniform(-34, -6, size=n // 150 + 1)
+    return np.repeat(levels, 150)[:n]
+
+
+def _synthetic(noise=0.5, seed=1):
+    num, den = _true_model()
+    v = _reference(seed=seed)
+    y = ident.simulate_oe(num, den, v, DT, delay=TRUE_DELAY, v0=-20.0, y0=-18.0, x0=[2.0, 0.0, 0.0])
+    return v, y + np.random.default_rng(seed + 10).normal(scale=noise, size=len(y))
+
+
+def test_simulation_is_zoh_state_space_with_delay_and_offsets():
+    num, den = _true_model()
+    v = _reference(400)
+    y = ident.simulate_oe(num, den, v, DT, delay=5, v0=-20.0, y0=3.0)
+    # independent reference: scipy's ZOH discretisation of tf2ss, simulated by dlsim
+    sysd = signal.cont2discrete(signal.tf2ss(num, den), DT, method='zoh')
+    u = np.r_[np.full(5, v[0]), v[:-5]] + 20.0
+    _, yref, _ = signal.dlsim(sysd[:4] + (DT,), u)
+    assert np.allclose(y, 3.0 + yref[:, 0], atol=1e-9)
+    # a free response from x0 (observable canonical: y = x[0]) decays at the poles' rate
+    yf = ident.simulate_oe(num, den, np.zeros(400), DT, x0=[1.0, 0.0, 0.0])
+    assert yf[0] == pytest.approx(1.0) and abs(yf[-1]) < 0.05
+
+
+def test_fit_percent_and_rmse():
+    y = np.array([1.0, 2.0, 3.0, 4.0])
+    assert ident.fit_percent(y, y) == pytest.approx(100.0)
+    assert ident.fit_percent(y, np.full(4, 2.5)) == pytest.approx(0.0)
+    assert ident.rmse(y, y + 2.0) == pytest.approx(2.0)
+
+
+def test_arx_prescreen_finds_the_delay():
+    v, y = _synthetic()
+    arx = ident.arx_prescreen(v, y, DT, orders=(2, 3), delays=range(0, 21))
+    assert arx['delays'][0]['delay'] in (TRUE_DELAY - 1, TRUE_DELAY, TRUE_DELAY + 1)
+
+
+def test_identify_recovers_poles_and_delay():
+    """Acceptance: known 3-pole/2-zero model with delay, offsets, noise -> poles within 5 %,
+    delay exact, ranked first by BIC against a 2-pole/1-zero candidate."""
+    v, y = _synthetic()
+    res = ident.identify(v, y, DT, orders=((2, 1), (3, 2)), max_delay=15, delays_per_order=2)
+    best = res.best
+    assert (best.model.n, best.model.m) == (3, 2)
+    assert best.model.delay == TRUE_DELAY
+    got = best.model.poles
+    for p in TRUE_POLES:
+        assert np.min(np.abs(got - p)) / abs(p) < 0.05, (p, got)
+    assert best.model.stable
+    assert best.fit_pct > 90.0
+    assert best.rmse < 0.6                      # the injected noise is 0.5
+    # the steady-state map y0 + M(0)(v - v0) reproduces the true operating point
+    m = best.model
+    assert m.y0 + m.dc_gain * (-6.0 - m.v0) == pytest.approx(-18.0 + 0.9 * (-6.0 + 20.0), abs=0.5)
+    bics = [c.bic for c in res.candidates]
+    assert bics == sorted(bics) and len(res.candidates) >= 4
+
+
+def test_identify_rejects_bad_data():
+    with pytest.raises(ValueError, match='constant'):
+        ident.identify(np.ones(500), np.random.default_rng(0).normal(size=500), DT)
+    with pytest.raises(ValueError, match='finite'):
+        ident.identify(np.r_[np.nan, np.zeros(499)], np.zeros(500), DT)
+    with pytest.raises(ValueError, match='m < n'):
+        ident.fit_oe(np.arange(100.0), np.arange(100.0), DT, 2, 2, 0)
+
+
+def _bag(tmp_path):
+    num, den = _true_model()
+    v = _reference(1500, seed=3)
+    y = ident.simulate_oe(num, den, v, DT, delay=TRUE_DELAY, v0=-20.0, y0=-18.0)
+    y = y + np.random.default_rng(4).normal(scale=0.1, size=len(y))
+    t0 = 1_760_000_000_000_000_000
+    ts = [t0 + k * 10_000_000 for k in range(len(v))]
+    sp = [(t, {'header': {'stamp': stamp(t)}, 'pitch': float(np.radians(x)), 'yaw': 0.0, 'track_yaw': False})
+          for t, x in zip(ts, v, strict=True)]
+    att = [(t + 1000, {'header': {'stamp': stamp(t)}, 'pitch_slow': float(np.radians(x))})
+           for t, x in zip(ts, y, strict=True)]
+    return write_test_bag(tmp_path / 'flight', {
+        'attitude/setpoint': ('airpulse_msgs/msg/AttitudeSetpoint', sp),
+        'attitude': ('airpulse_msgs/msg/AttitudeEstimate', att)})
+
+
+def test_command_on_a_bag_writes_json_and_plot(tmp_path, capsys):
+    bag = _bag(tmp_path)
+    data = ident.load_io(bag, 'pitch', 'reference')
+    assert data.dt == pytest.approx(DT) and data.input_name == 'attitude/setpoint.pitch'
+    assert -34.5 < data.v.min() and data.v.max() < -5.5                 # radians in the bag -> degrees
+    out, png = tmp_path / 'id.json', tmp_path / 'id.png'
+    rc = ident.main([str(bag), '--axis', 'pitch', '--orders', '3/2', '--max-delay', '0.15',
+                     '--delays-per-order', '1', '--json', str(out), '--plot', str(png)])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    ch = doc['chosen']
+    assert ch['delay_samples'] == TRUE_DELAY and ch['stable'] and ch['fit_pct'] > 90
+    assert doc['units']['output'] == 'deg' and doc['runners_up']
+    assert png.stat().st_size > 10_000
+    text = capsys.readouterr().out
+    assert 'chosen T_pitch(s)' in text and 'asymptotically stable' in text
+    # a bag without the command topics: a clear error, exit 2
+    assert ident.main([str(bag), '--input', 'command']) == 2
+    assert 'control/status' in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not LOG.exists(), reason='shared flight log not available')
+def test_paper_flight_log_pitch_offset_trial2():
+    """Acceptance: Target_pitch -> LRS_pitch of the paper's trial over the tracking interval
+    [8, 18] s (after the launch transient under a constant reference, before the final
+    step and end-of-flight excursion) gives a stable model whose fit is comparable with
+    the paper's table (55.77 %, RMSE 3.398 deg)."""
+    data = ident.load_io(LOG, 'pitch', 'reference', start=8.0, end=18.0)
+    assert data.input_name == 'Target_pitch' and data.output_name == 'LRS_pitch'
+    assert len(data.t) == 1001 and data.dt == pytest.approx(0.01)
+    res = ident.identify(data.v, data.y, data.dt, max_delay=30)
+    best = res.best
+    assert best.model.stable
+    assert 50.0 < best.fit_pct < 62.0
+    assert 3.0 < best.rmse < 4.2
+    # the dominant closed-loop pole, like the paper's -2.244 (and its lead zero -3.605)
+    slow = [p for p in best.model.poles if abs(p) < 10]
+    assert any(-3.0 < p.real < -1.2 and abs(p.imag) < 1e-6 for p in slow), best.model.poles
