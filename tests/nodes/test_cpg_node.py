@@ -201,11 +201,14 @@ def test_timer_mode_steps_on_its_own_at_servo_rate(ros_context):
     dt = np.diff([stamp_to_ns(c.header.stamp) for c in cmds]) * 1e-9
     assert np.median(dt) == pytest.approx(1.0 / 200.0, rel=0.2)
     assert np.all(np.diff([c.sequence for c in cmds]) == 1)
-    # each tick is one step of exactly 1/servo_rate_hz: with A = 0 the phase advances 2 pi f / 200
+    # each tick advances the rhythm by the node-clock time since the last step (clamped to
+    # [1/4, 4] periods): with A = 0 the phase advances 2 pi f per second of the steps' own stamps
     states = rig.states[-100:]
     assert all(s.armed for s in states)
+    t = np.array([stamp_to_ns(s.header.stamp) for s in states]) * 1e-9
+    dt = np.clip(np.diff(t), 0.25 / 200.0, 4.0 / 200.0)
     dphase = states[-1].phase_left - states[0].phase_left
-    assert dphase == pytest.approx(2.0 * math.pi * F * 99 / 200.0, rel=1e-9)
+    assert dphase == pytest.approx(2.0 * math.pi * F * dt.sum(), rel=1e-6)
 
 
 def test_bad_parameter_refused_at_startup(ros_graph):

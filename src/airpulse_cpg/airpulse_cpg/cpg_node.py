@@ -22,13 +22,16 @@ Modes (``mode``, read-only)
 - ``slaved`` (default): one servo step per received modulation message, computed and published in
   its callback: the lowest modulation-to-servo latency, and the board's single 100 Hz loop
   (estimator, controller, CPG in one tick). ``servo_rate_hz`` is then the expected modulation rate;
-  each step advances the rhythm by the node-clock time since the previous step (clamped to
-  [0.25, 4] servo periods), so a modulation stream at another rate (the controller's 40 Hz
-  failsafe stream, say) keeps the rhythm's frequency right. A backup timer at
+  a modulation stream at another rate (the controller's 40 Hz failsafe stream, say) still keeps
+  the rhythm's frequency right (see below). A backup timer at
   ``min(servo_rate_hz, 200)`` Hz fills in steps when no message came for 2.5 periods, so the
   wings never freeze mid-stroke, and runs the stale fallback.
-- ``timer``: own timer at ``servo_rate_hz``, one step of exactly 1/servo_rate_hz per tick, using the
-  latest modulation (adds up to one servo period of latency).
+- ``timer``: own timer at ``servo_rate_hz``, one step per tick using the latest modulation (adds up
+  to one servo period of latency).
+
+In both modes a step advances the rhythm by the node-clock time since the previous step, clamped
+to [0.25, 4] servo periods: late or missed ticks (a loaded machine) do not slow the rhythm, and the
+exact phase integration of :class:`airpulse_cpg.star.StarOscillator` makes the step size free.
 
 Fallbacks
 - Stale: no valid modulation for ``modulation_timeout`` (0.2 s; node clock against the receive
@@ -257,7 +260,7 @@ class StarCpgNode(Node):
             if self.armed:
                 self._apply_nominal()
         if self.mode == 'timer':
-            self._step(now, self._h)
+            self._step(now, self._measured_dt(now))
         elif self._last_step_ns is None or now - self._last_step_ns > 2.5 * self._h * 1e9:
             self._step(now, self._measured_dt(now))
 
