@@ -147,16 +147,26 @@ def test_servo_first_order_lag_and_rate_limit():
     assert a == pytest.approx(0.001 * (1 - math.exp(-0.001 / p.servo_tau)))
 
 
+def test_default_servo_calibration_inverts_the_cpg_default_exactly():
+    servo = pytest.importorskip('airpulse_cpg.servo')
+    cal = ServoCalibration()
+    for i, cpg_cal in enumerate((servo.LEFT_DEFAULT, servo.RIGHT_DEFAULT)):
+        for angle in (-0.6, -0.1, 0.0, 0.25, 0.7):
+            pulse, _ = cpg_cal.angle_to_pulse(angle)
+            assert cal.pulse_to_angle(pulse, i) == pytest.approx(angle, abs=0.6 / cpg_cal.us_per_rad)
+
+
 def test_servo_calibration_mirrored_and_inverse():
     cal = ServoCalibration()
     for i in (0, 1):
         assert cal.pulse_to_angle(cal.angle_to_pulse(0.3, i), i) == pytest.approx(0.3)
-    assert cal.angle_to_pulse(0.2, 0) - 1500 == pytest.approx(1500 - cal.angle_to_pulse(0.2, 1))
+    up_left = cal.angle_to_pulse(0.2, 0) - cal.neutral_us[0]
+    assert up_left == pytest.approx(cal.neutral_us[1] - cal.angle_to_pulse(0.2, 1))
 
 
 def test_neutral_pulses_park_wings_and_nothing_is_nan():
     plant = Plant()
-    plant.set_servo_pulses(1500, 1500)
+    plant.set_servo_pulses(*plant.calibration.neutral_us)
     plant.step(2000)
     s = plant.state()
     assert s.wing_angle == pytest.approx((0.0, 0.0), abs=1e-6)
@@ -170,7 +180,7 @@ def test_servo_power_about_6_w_at_the_nominal_rhythm_and_idle_when_parked():
     power = PowerModel().mean_power_of(plant)
     assert 5.5 <= power <= 6.5                  # paper 5.87-6.04 W
     parked = Plant()
-    parked.set_servo_pulses(1500, 1500)
+    parked.set_servo_pulses(*parked.calibration.neutral_us)
     parked.step(1000)
     assert PowerModel().mean_power_of(parked) < 3.0
 
@@ -203,6 +213,101 @@ def test_parked_wings_lose_the_support_and_the_robot_falls():
     plant = Plant()
     fly_open_loop(3.0, plant=plant)
     z0 = plant.state().position[2]
-    plant.set_servo_pulses(1500, 1500)
+    plant.set_servo_pulses(*plant.calibration.neutral_us)
     plant.step(int(1.0 / plant.p.dt))
     assert plant.state().position[2] < z0 - 0.3
+
+
+# ----------------------------------------------------------------------------
+# closed loop with the paper's gains (issue 10's end-to-end flight, ROS-free):
+# plant -> body pitch -> RLS slow pitch -> PID + allocation -> STAR CPG -> pulses
+
+
+class _Rls:
+    """Paper Methods "Online pitch estimation": theta = [a, b, c], phi = [sin, cos, 1]."""
+
+    def __init__(self, forgetting=0.97):
+        self.theta = np.zeros(3)
+        self.P = np.eye(3) * 100.0
+        self.lam = forgetting
+
+    def update(self, phase, y):
+        f = np.array([math.sin(phase), math.cos(phase), 1.0])
+        Pf = self.P @ f
+        k = Pf / (self.lam + f @ Pf)
+        self.theta = self.theta + k * (y - f @ self.theta)
+        P = (self.P - np.outer(k, Pf)) / self.lam
+        self.P = 0.5 * (P + P.T)
+        return self.theta[2]
+
+
+def fly_closed_loop(channel, duration, pitch_ref, yaw_ref=None):
+    star = pytest.importorskip('airpulse_cpg.star')
+    servo = pytest.importorskip('airpulse_cpg.servo')
+    alloc = pytest.importorskip('airpulse_controller.allocation')
+    pid = pytest.importorskip('airpulse_controller.pid')
+    plant = Plant()
+    cpg = star.StarCpg(100.0, NOMINAL_FREQUENCY_HZ, NOMINAL_AMPLITUDE_RAD)
+    if channel == 'offset':   # paper appendix "State estimation and PID tuning"
+        ch, pg, yg = alloc.Channel.OFFSET, pid.PidGains(0.6, 0.45, 0.05), pid.PidGains(0.15, 0.0, 0.0)
+    else:
+        ch, pg, yg = alloc.Channel.STAR, pid.PidGains(0.6, 0.7, 0.07), pid.PidGains(0.17, 0.0, 0.0)
+    law = alloc.AttitudeControlLaw(pg, yg, alloc.AllocationConfig(channel=ch))
+    rls = _Rls()
+    per_cmd = int(round(0.01 / plant.p.dt))
+    rows = []
+    for k in range(int(duration * 100)):
+        t = k * 0.01
+        plant.step(per_cmd)
+        _, pitch, yaw = plant.state().euler
+        slow = rls.update(cpg.left.phase, pitch)
+        track_yaw = yaw_ref is not None
+        cmd = law.step(pitch_ref(t), slow, yaw_ref(t) if track_yaw else yaw, yaw, 0.01,
+                       track_yaw=track_yaw).command
+        cpg.set(delta_left=cmd.delta_left, delta_right=cmd.delta_right, a_left=cmd.a_left,
+                a_right=cmd.a_right)
+        left, right = cpg.step()
+        plant.set_servo_pulses(servo.LEFT_DEFAULT.angle_to_pulse(left)[0],
+                               servo.RIGHT_DEFAULT.angle_to_pulse(right)[0])
+        rows.append((t, pitch_ref(t), slow, pitch, cmd.pitch_command, yaw,
+                     yaw_ref(t) if track_yaw else 0.0, plant.state().position[2]))
+    return np.array(rows)
+
+
+def _steps_like_fig5f(t):
+    """-20 deg, then steps between -34 and -6 deg every 8 s (Target_pitch of the flight log)."""
+    if t < 5.0:
+        return -20 * DEG
+    return (-34 if int((t - 5.0) // 8.0) % 2 == 0 else -6) * DEG
+
+
+def _settled_rmse_deg(r, settle=3.0):
+    change = np.r_[0, np.flatnonzero(np.diff(r[:, 1]) != 0) + 1]
+    mask = np.ones(len(r), bool)
+    for i in change:
+        mask[i:i + int(settle * 100)] = False
+    return math.degrees(math.sqrt(np.mean((r[mask, 2] - r[mask, 1]) ** 2)))
+
+
+@pytest.mark.parametrize('channel', ['offset', 'star'])
+def test_closed_loop_pitch_steps_with_the_paper_gains(channel):
+    r = fly_closed_loop(channel, 29.0, _steps_like_fig5f)
+    assert _settled_rmse_deg(r) <= 5.0
+    held = r[r[:, 0] > 8.0, 4]                 # the command that holds -34 / -6 deg
+    bound = 20 * DEG if channel == 'offset' else 0.3
+    assert np.percentile(np.abs(held), 90) <= bound
+    pitch = np.degrees(r[1600:2000, 3])        # still undulating 40-80 deg p-p under control
+    n = int(round(100 / NOMINAL_FREQUENCY_HZ))
+    assert 40 <= np.median([np.ptp(pitch[i:i + n]) for i in range(0, len(pitch) - n, n)]) <= 80
+    assert np.ptp(r[:, 7]) < 3.0               # altitude roughly held
+
+
+@pytest.mark.parametrize('channel', ['offset', 'star'])
+def test_closed_loop_yaw_turn_with_p_only_converges(channel):
+    def yaw_ref(t):
+        return 0.0 if t < 3.0 else 45 * DEG
+    r = fly_closed_loop(channel, 24.0, lambda t: -20 * DEG, yaw_ref)
+    n = int(round(100 / NOMINAL_FREQUENCY_HZ))           # wingbeat-averaged heading error
+    err = np.degrees(np.abs(np.convolve(r[-300:, 5] - r[-300:, 6], np.ones(n) / n, mode='valid')))
+    assert err.max() < 5.0
+    assert np.degrees(r[600, 5]) > 5.0        # turning the right way early on

@@ -12,10 +12,10 @@ Modelling choices and their sources
 
 Servos (Methods "Fabrication": BlueArrow D30T MG HV at 8.2 V)
     Each servo maps its PWM pulse to a target stroke angle through
-    :class:`ServoCalibration` (neutral 1500 us, ``us_per_rad``, mirrored
-    directions left +1 / right -1, as the flight log's pwm1/pwm2 are mirrored
-    about ~1500 us); it must be the inverse of the CPG's calibration
-    (``airpulse_cpg.servo``) and is a parameter of the node. The horn follows
+    :class:`ServoCalibration` (neutral 1400 / 1600 us, 896 us/rad, mirrored
+    directions left +1 / right -1: the inverse of the CPG's default
+    calibration ``airpulse_cpg.servo``, itself from the flight log's
+    pwm1/pwm2); a parameter of the node. The horn follows
     the target through a first-order lag (``servo_tau`` 15 ms, ASSUMED) and
     a rate limit (``servo_rate_max`` 25 rad/s = 0.042 s/60 deg, ASSUMED for a
     D30T-class HV servo at 8.2 V; the paper gives no number), clamped to
@@ -80,7 +80,7 @@ Calibrated control moments (Results "Mapping forces and torques", appendix
     timing asymmetry (A_hat = pi/4 (T_up - T_down) / T, inverting Methods
     "(ii) Linear stroke asymmetry") are added, ``effectiveness`` =
     (My/delta_s 0.03, My/A_s -0.03, Mx/delta_d 0.015, Mz/delta_d -0.004,
-    Mx/A_d -0.015, Mz/A_d 0) N m per rad / per unit A. Totals on a clamped
+    Mx/A_d -0.025, Mz/A_d 0) N m per rad / per unit A. Totals on a clamped
     body (:meth:`Plant.cycle_average_wrench`, as the rig): ~22 mN m over
     delta_s = +-15 deg (paper ~21), ~16 mN m over A_s = +-0.3 (paper ~15),
     ~7 and ~3 mN m over amplitude 40-70 deg and frequency 2.5-4 Hz (paper
@@ -94,9 +94,11 @@ Support, drag, damping (ASSUMED reduced-order forms)
     The rig profile's cycle-mean vertical force is ~0 N, so in flight the
     weight is carried by the wings' reaction to the airflow, which the rig
     cannot show. It is modelled stroke-averaged: a support force of
-    magnitude m g sigma - c_v v_z (sigma = mean (U/U_0)^2 of the flapping
+    magnitude k m g sigma - c_v v_z (sigma = mean (U/U_0)^2 of the flapping
     wings, 0 when parked, so a parked robot falls; ``vertical_damping`` c_v
-    0.3 N s/m) along the world vertical tilted by half the body roll
+    0.3 N s/m; ``support_gain`` k = 1.06 makes up for the drag's and the
+    intra-stroke correlations' mean downward force, so that the nominal
+    rhythm holds altitude within a few cm/s) along the world vertical tilted by half the body roll
     (``support_roll_follow``: a banked, not pitched, lift vector), acting at
     the aerodynamic centre ``ac`` = (19, 0, 40) mm, ~50 mm above and ~30 mm
     ahead of the CG. Above the CG it is the pendulum stiffness (~13 mN m/rad)
@@ -154,10 +156,13 @@ class ServoCalibration:
 
     ``pulse = neutral_us + direction * us_per_rad * angle``; mirrored
     directions (left +1, right -1) so equal angles give mirrored pulses.
+    Defaults are exactly the inverse of the CPG's default calibration
+    (``airpulse_cpg.servo.LEFT_DEFAULT/RIGHT_DEFAULT``, from the legacy log:
+    neutral 1400 / 1600 us, 896 us/rad, directions +1 / -1).
     """
 
-    neutral_us: tuple[float, float] = (1500.0, 1500.0)
-    us_per_rad: float = 800.0
+    neutral_us: tuple[float, float] = (1400.0, 1600.0)
+    us_per_rad: float = 896.0
     direction: tuple[int, int] = (1, -1)
 
     def pulse_to_angle(self, pulse_us: float, index: int) -> float:
@@ -192,6 +197,7 @@ class PlantParams:
     ac: tuple[float, float, float] = (0.019, 0.0, 0.040)
     support_roll_follow: float = 0.5
     vertical_damping: float = 0.30
+    support_gain: float = 1.06
     drag: tuple[float, float] = (0.10, 0.10)
     drag_point: tuple[float, float, float] = (-0.060, 0.0, -0.010)
     rot_damping: tuple[float, float, float] = (3.0e-3, 4.0e-3, 3.0e-3)
@@ -202,7 +208,7 @@ class PlantParams:
     force_scale: float = 1.0
     # calibrated stroke-averaged moments [N m per rad or per unit A]:
     # (My/delta_s, My/A_s, Mx/delta_d, Mz/delta_d, Mx/A_d, Mz/A_d)
-    effectiveness: tuple[float, ...] = (0.03, -0.03, 0.015, -0.004, -0.015, 0.0)
+    effectiveness: tuple[float, ...] = (0.03, -0.03, 0.015, -0.004, -0.025, 0.0)
     data_dir: Path | None = None
     servo_calibration: ServoCalibration = field(default_factory=ServoCalibration)
 
@@ -415,6 +421,32 @@ class PlantState:
 _TABLE_CACHE: dict = {}
 
 
+def nominal_wing_amplitude(p: PlantParams, command_rate_hz: float = 100.0) -> float:
+    """Actual stroke amplitude [rad] of the servo+wing model under the nominal command.
+
+    The rig profile belongs to the real wing motion at the nominal command,
+    so U_0 (flapping force scale, support) is normalised with this amplitude:
+    the nominal rhythm reproduces the profile and sigma = 1 exactly.
+    """
+    key = ('zeta', p.dt, p.servo_tau, p.servo_rate_max, p.servo_limit, p.wing_tau, command_rate_hz)
+    if key in _TABLE_CACHE:
+        return _TABLE_CACHE[key]
+    horn = hrate = phi = 0.0
+    lo = hi = 0.0
+    target = 0.0
+    n_cmd = max(1, int(round(1.0 / (command_rate_hz * p.dt))))
+    steps = int(round(8.0 / NOMINAL_FREQUENCY_HZ / p.dt))
+    for k in range(steps):
+        if k % n_cmd == 0:
+            target = -NOMINAL_AMPLITUDE_RAD * math.sin(2 * math.pi * NOMINAL_FREQUENCY_HZ * k * p.dt)
+        horn, hrate = servo_step(horn, hrate, target, p, p.dt)
+        phi += (p.dt / p.wing_tau) * (horn - phi)
+        if k > steps // 2:
+            lo, hi = min(lo, phi), max(hi, phi)
+    _TABLE_CACHE[key] = 0.5 * (hi - lo)
+    return _TABLE_CACHE[key]
+
+
 class Plant:
     """The AirPulse robot: two servo-driven wings on a body with moving CG.
 
@@ -444,6 +476,7 @@ class Plant:
         self._hinge = ((hx, abs(hy), hz), (hx, -abs(hy), hz))
         self._jw = p.wing_mass * p.wing_gyration_radius ** 2
         self._tables = (self._build_table(0), self._build_table(1))
+        self._nominal_zeta = nominal_wing_amplitude(p)
         self._inv_h = (self.GRID_N - 1) / (self.GRID_HI - self.GRID_LO)
         # stroke-averaged inertia over the nominal sine stroke
         grid = NOMINAL_AMPLITUDE_RAD * np.sin(np.linspace(0.0, 2 * np.pi, 72, endpoint=False))
@@ -582,7 +615,7 @@ class Plant:
         prof = self.aero
         fx = fy = fz = 0.0
         mx = my = mz = 0.0
-        u0 = 4.0 * NOMINAL_AMPLITUDE_RAD * NOMINAL_FREQUENCY_HZ
+        u0 = 4.0 * self._nominal_zeta * NOMINAL_FREQUENCY_HZ
         for i in (0, 1):
             tr = self.trackers[i]
             if not tr.active:
@@ -622,7 +655,7 @@ class Plant:
 
     def _support_sigma(self) -> float:
         sig = 0.0
-        u0 = 2.0 * NOMINAL_AMPLITUDE_RAD * NOMINAL_FREQUENCY_HZ
+        u0 = 2.0 * self._nominal_zeta * NOMINAL_FREQUENCY_HZ
         for tr in self.trackers:
             if tr.active:
                 u = min(2.5, 2.0 * tr.amplitude / (tr.T_up + tr.T_down) / u0)
@@ -644,7 +677,7 @@ class Plant:
         w, x, y, z = self.q
         roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        mag = p.mass * G0 * self._support_sigma() - p.vertical_damping * self.vel[2]
+        mag = p.support_gain * p.mass * G0 * self._support_sigma() - p.vertical_damping * self.vel[2]
         rr = p.support_roll_follow * roll
         srr = math.sin(rr)
         nw0, nw1, nw2 = math.sin(yaw) * srr, -math.cos(yaw) * srr, math.cos(rr)
