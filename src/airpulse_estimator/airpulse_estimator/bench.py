@@ -100,17 +100,21 @@ def tilt_error_rad(q_est: np.ndarray, q_true: np.ndarray) -> np.ndarray:
     return np.arccos(dot)
 
 
-def _time_loop(fn, repeat: int) -> float:
-    best = math.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter_ns()
-        fn()
-        best = min(best, time.perf_counter_ns() - t0)
-    return best
+CHUNK = 200
+"""Samples per timed chunk: short enough that a preemption on the shared machine spoils one chunk
+only (the best of the rounds is kept per chunk), long enough to amortise the timer."""
 
 
-def run(seconds: float = 30.0, gain: float = 0.1, repeat: int = 3, seed: int = 1) -> list[dict]:
-    """Run every implementation over the same samples; one result dict per row."""
+def run(seconds: float = 30.0, gain: float = 0.1, repeat: int = 7, seed: int = 1) -> list[dict]:
+    """Run every implementation over the same samples; one result dict per row.
+
+    Timing: ``repeat`` rounds; in each, every implementation runs the whole
+    flight in turn (interleaved, so load changes hit all alike), timed per
+    chunk of :data:`CHUNK` samples. The cost per sample is the sum over chunks
+    of each chunk's best round, divided by the samples. Every timed loop reads
+    the orientation after each update, as a consumer would. Accuracy comes
+    from the same runs.
+    """
     import imufusion
     from ahrs.filters import Madgwick as AhrsMadgwick
 
@@ -120,51 +124,39 @@ def run(seconds: float = 30.0, gain: float = 0.1, repeat: int = 3, seed: int = 1
     dt = 1.0 / fl['rate_hz']
     gyro_t = [tuple(r) for r in fl['gyro'].tolist()]
     accel_t = [tuple(r) for r in fl['accel'].tolist()]
+    gyro_deg = [tuple(r) for r in np.degrees(fl['gyro']).tolist()]
+    accel_g = [tuple(r) for r in (fl['accel'] / G0).tolist()]
+    gyro_np = list(fl['gyro'])
+    accel_np = list(fl['accel'])
     t_l = t.tolist()
     q0 = tuple(fl['q_true'][0])
     skip = int(1.0 * fl['rate_hz'])  # errors after the first second
-    rows = []
 
-    def result(name, cost_ns, q_est, extra=None):
-        err = np.degrees(tilt_error_rad(np.asarray(q_est), fl['q_true']))[skip:]
-        row = {'name': name, 'us': cost_ns / n / 1000.0, 'tilt_rms_deg': float(np.sqrt(np.mean(err ** 2))),
-               'tilt_max_deg': float(err.max())}
-        row.update(extra or {})
-        rows.append(row)
-
-    # ours: Madgwick 6-axis update only
-    out = [None] * n
-
+    # each factory returns step(i0, i1, out, slow) running samples i0..i1-1 on a fresh filter
     def ours():
         f = Madgwick(gain=gain, orientation=q0)
         upd = f.update_imu
-        for i in range(n):
-            upd(gyro_t[i], accel_t[i], dt)
-            out[i] = f.orientation
-    cost = _time_loop(ours, repeat)
-    result('ours Madgwick (update_imu)', cost, out)
 
-    # ours: the full per-sample loop with pitch+roll RLS
-    slow = [0.0] * n
+        def step(i0, i1, out, slow):
+            for i in range(i0, i1):
+                upd(gyro_t[i], accel_t[i], dt)
+                out[i] = f.orientation
+        return step
 
     def ours_rls():
         est = AttitudeEstimator(gain=gain)
         est.filter.orientation = q0
         upd = est.update
-        for i in range(n):
-            upd(t_l[i], gyro_t[i], accel_t[i])
-            out[i] = est.q
-            slow[i] = est.pitch_slow
-    cost = _time_loop(ours_rls, repeat)
-    slow_err = np.degrees(np.asarray(slow) - fl['pitch_slow'])[skip:]
-    result('ours Madgwick+RLS (AttitudeEstimator)', cost, out,
-           {'slow_rms_deg': float(np.sqrt(np.mean(slow_err ** 2)))})
 
-    # imufusion (C), gyro deg/s, accel g
-    gyro_deg = [tuple(r) for r in np.degrees(fl['gyro']).tolist()]
-    accel_g = [tuple(r) for r in (fl['accel'] / G0).tolist()]
-    for fusion_gain in (gain, 0.5):
-        def fusion(fusion_gain=fusion_gain):
+        def step(i0, i1, out, slow):
+            for i in range(i0, i1):
+                upd(t_l[i], gyro_t[i], accel_t[i])
+                out[i] = est.q
+                slow[i] = est.pitch_slow
+        return step
+
+    def fusion_at(fusion_gain):
+        def make():
             ahrs = imufusion.Ahrs()
             s = imufusion.AhrsSettings()
             s.convention = imufusion.CONVENTION_NWU
@@ -179,29 +171,65 @@ def run(seconds: float = 30.0, gain: float = 0.1, repeat: int = 3, seed: int = 1
             ahrs.skip_startup()
             upd = ahrs.update_no_magnetometer
             getq = ahrs.get_quaternion
-            for i in range(n):
-                upd(gyro_deg[i], accel_g[i])
-                out[i] = getq()
-        try:
-            cost = _time_loop(fusion, repeat)
-            result(f'imufusion {imufusion.__name__} gain={fusion_gain:g}', cost, out)
-        except Exception as exc:  # an API change in imufusion must not hide the other rows
-            rows.append({'name': f'imufusion gain={fusion_gain:g}', 'error': str(exc)})
 
-    # ahrs (Python + numpy)
-    gyro_np = list(fl['gyro'])
-    accel_np = list(fl['accel'])
-    n_ahrs = min(n, int(10 * fl['rate_hz']))  # ahrs is slow: time the first 10 s, accuracy over all
+            def step(i0, i1, out, slow):
+                for i in range(i0, i1):
+                    upd(gyro_deg[i], accel_g[i])
+                    out[i] = getq()
+            return step
+        return make
 
-    def ahrs_run(count):
+    def ahrs_ref():
         f = AhrsMadgwick(gain=gain, frequency=fl['rate_hz'])
-        q = np.asarray(q0)
-        for i in range(count):
-            q = f.updateIMU(q, gyro_np[i], accel_np[i], dt=dt)
-            out[i] = q
-    ahrs_cost = _time_loop(lambda: ahrs_run(n_ahrs), 1) / n_ahrs * n
-    ahrs_run(n)
-    result('ahrs Madgwick (numpy)', ahrs_cost, out)
+        state = [np.asarray(q0)]
+
+        def step(i0, i1, out, slow):
+            q = state[0]
+            for i in range(i0, i1):
+                q = f.updateIMU(q, gyro_np[i], accel_np[i], dt=dt)
+                out[i] = q
+            state[0] = q
+        return step
+
+    impls = [
+        ('ours Madgwick (update_imu)', ours, repeat),
+        ('ours Madgwick+RLS (AttitudeEstimator)', ours_rls, repeat),
+        (f'imufusion gain={gain:g}', fusion_at(gain), repeat),
+        ('imufusion gain=0.5 (its default)', fusion_at(0.5), repeat),
+        ('ahrs Madgwick (numpy)', ahrs_ref, 2),  # ~40 us/sample: two rounds suffice
+    ]
+    chunks = [(i, min(i + CHUNK, n)) for i in range(0, n, CHUNK)]
+    best = {name: [math.inf] * len(chunks) for name, _, _ in impls}
+    results = {name: ([None] * n, [math.nan] * n) for name, _, _ in impls}
+    failed = {}
+    clock = time.perf_counter_ns
+    for r in range(max(1, repeat)):
+        for name, make, rounds in impls:
+            if name in failed or r >= rounds:
+                continue
+            out, slow = results[name]
+            try:
+                step = make()
+                b = best[name]
+                for k, (i0, i1) in enumerate(chunks):
+                    t0 = clock()
+                    step(i0, i1, out, slow)
+                    b[k] = min(b[k], clock() - t0)
+            except Exception as exc:  # an API change in a reference library must not hide the others
+                failed[name] = str(exc)
+    rows = []
+    for name, _, _ in impls:
+        if name in failed:
+            rows.append({'name': name, 'error': failed[name]})
+            continue
+        out, slow = results[name]
+        err = np.degrees(tilt_error_rad(np.asarray(out, dtype=float), fl['q_true']))[skip:]
+        row = {'name': name, 'us': sum(best[name]) / n / 1000.0,
+               'tilt_rms_deg': float(np.sqrt(np.mean(err ** 2))), 'tilt_max_deg': float(err.max())}
+        if 'RLS' in name:
+            slow_err = np.degrees(np.asarray(slow) - fl['pitch_slow'])[skip:]
+            row['slow_rms_deg'] = float(np.sqrt(np.mean(slow_err ** 2)))
+        rows.append(row)
     return rows
 
 
@@ -209,7 +237,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='airpulse bench estimator', description=__doc__.split('\n\n')[0])
     ap.add_argument('--seconds', type=float, default=30.0, help='synthetic flight length (s, 100 Hz)')
     ap.add_argument('--gain', type=float, default=0.1, help='Madgwick beta for every filter')
-    ap.add_argument('--repeat', type=int, default=3, help='timing repeats (best is kept)')
+    ap.add_argument('--repeat', type=int, default=7,
+                    help='interleaved timing rounds (best per chunk is kept)')
     ap.add_argument('--seed', type=int, default=1)
     args = ap.parse_args(argv)
     rows = run(args.seconds, args.gain, args.repeat, args.seed)
@@ -222,11 +251,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f'{r["name"]:<42} failed: {r["error"]}')
             continue
         by[r['name'].split(' ')[0] + (' rls' if 'RLS' in r['name'] else '')
-           + (' d' if r['name'].endswith('gain=0.5') else '')] = r
+           + (' d' if 'default' in r['name'] else '')] = r
         slow = f'{r["slow_rms_deg"]:.2f} deg' if 'slow_rms_deg' in r else ''
         print(f'{r["name"]:<42} {r["us"]:>10.2f} {r["tilt_rms_deg"]:>7.2f} d {r["tilt_max_deg"]:>7.2f} d '
               f'{slow:>11}')
-    ours, rls, fusion, ahrs_r = by.get('ours'), by.get('ours rls'), by.get('imufusion'), by.get('ahrs')
+    ours, rls, ahrs_r = by.get('ours'), by.get('ours rls'), by.get('ahrs')
+    fusions = [r for k, r in by.items() if k.startswith('imufusion')]
+    fusion = min(fusions, key=lambda r: r['us']) if fusions else None  # the faster imufusion timing
     print('\ntargets:')
     status = 0
     if ours and fusion:

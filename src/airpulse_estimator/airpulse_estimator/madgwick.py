@@ -242,49 +242,40 @@ class Madgwick:
                 return True
         if ok:
             r = n ** -0.5
-            ax *= r
-            ay *= r
-            az *= r
-            # gradient J_g^T f_g of the gravity objective, eq. 25-26
-            _2q0 = 2.0 * q0
-            _2q1 = 2.0 * q1
-            _2q2 = 2.0 * q2
-            _2q3 = 2.0 * q3
-            f0 = _2q1 * q3 - _2q0 * q2 - ax
-            f1 = _2q0 * q1 + _2q2 * q3 - ay
-            f2 = 1.0 - _2q1 * q1 - _2q2 * q2 - az
-            s0 = -_2q2 * f0 + _2q1 * f1
-            s1 = _2q3 * f0 + _2q0 * f1 - 2.0 * _2q1 * f2
-            s2 = -_2q0 * f0 + _2q3 * f1 - 2.0 * _2q2 * f2
-            s3 = _2q1 * f0 + _2q2 * f1
+            # objective f_g (eq. 25) and half the gradient J_g^T f_g (eq. 26, 34); the factor
+            # does not matter since the step is normalised (eq. 44)
+            f0 = 2.0 * (q1 * q3 - q0 * q2) - ax * r
+            f1 = 2.0 * (q0 * q1 + q2 * q3) - ay * r
+            f2 = 2.0 * (1.0 - 2.0 * (q1 * q1 + q2 * q2) - az * r)
+            s0 = q1 * f1 - q2 * f0
+            s1 = q3 * f0 + q0 * f1 - q1 * f2
+            s2 = q3 * f1 - q0 * f0 - q2 * f2
+            s3 = q1 * f0 + q2 * f1
             sn = s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3
             if sn > _SN_MIN:
                 sn = sn ** -0.5
-                s0 *= sn
-                s1 *= sn
-                s2 *= sn
-                s3 *= sn
-                if self.zeta > 0.0:  # gyro bias drift, eq. 47-48
-                    self._drift(q0, q1, q2, q3, s0, s1, s2, s3, dt)
-            beta = self.gain
+                if self.zeta > 0.0:  # gyro bias drift, eq. 47-48 (normalised step)
+                    self._drift(q0, q1, q2, q3, s0 * sn, s1 * sn, s2 * sn, s3 * sn, dt)
+                k = self.gain * dt * sn
+            else:
+                k = 0.0
         else:
-            s0 = s1 = s2 = s3 = 0.0
-            beta = 0.0
+            s0 = s1 = s2 = s3 = k = 0.0
+        # q += (1/2 q (x) [0, w - w_b] - beta s_hat) dt   (eq. 12, 43)
+        h = 0.5 * dt
         b = self._b
         if b is not _ZERO3:
-            gx -= b[0]
-            gy -= b[1]
-            gz -= b[2]
-        h = 0.5 * dt
-        bd = beta * dt
-        d0 = (-q1 * gx - q2 * gy - q3 * gz) * h - bd * s0
-        d1 = (q0 * gx + q2 * gz - q3 * gy) * h - bd * s1
-        d2 = (q0 * gy - q1 * gz + q3 * gx) * h - bd * s2
-        d3 = (q0 * gz + q1 * gy - q2 * gx) * h - bd * s3
-        q0 += d0
-        q1 += d1
-        q2 += d2
-        q3 += d3
+            gx = (gx - b[0]) * h
+            gy = (gy - b[1]) * h
+            gz = (gz - b[2]) * h
+        else:
+            gx *= h
+            gy *= h
+            gz *= h
+        q0, q1, q2, q3 = (q0 - q1 * gx - q2 * gy - q3 * gz - k * s0,
+                          q1 + q0 * gx + q2 * gz - q3 * gy - k * s1,
+                          q2 + q0 * gy - q1 * gz + q3 * gx - k * s2,
+                          q3 + q0 * gz + q1 * gy - q2 * gx - k * s3)
         n = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
         if not (0.0 < n < _INF):
             self._check(gx, gy, gz, dt)  # raises on the cause; state unchanged
