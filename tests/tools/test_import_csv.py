@@ -103,6 +103,14 @@ def test_imu_count_equals_complete_rows_and_rosbags_reads_everything(imported, c
     assert pw.power == pytest.approx(8.2 * (float(row['adc_y']) + float(row['vol_y'])) / 1e3)
     cmd = msgs['/servo/command'][500][1]
     assert list(cmd.pulse_us) == [int(float(row['pwm1_y'])), int(float(row['pwm2_y']))]
+    # armed over the flapping interval only: pulses away from the disarmed 1400/1600 us pair
+    armed_t = [t for t, c in msgs['/servo/command'] if c.armed]
+    t0 = msgs['/servo/command'][0][0]
+    assert (armed_t[0] - t0) * 1e-9 == pytest.approx(4.90, abs=0.05)
+    assert (armed_t[-1] - t0) * 1e-9 == pytest.approx(18.31, abs=0.05)
+    for _, c in msgs['/servo/command']:
+        if not c.armed:
+            assert list(c.pulse_us) == [1400, 1600]
     mod = msgs['/legacy/modulation'][500][1]
     assert mod.delta_s == pytest.approx(math.radians(float(row['Pitch_offset_y'])))
     assert mod.channel == 0   # offset channel: Left_A/Right_A are 0 throughout

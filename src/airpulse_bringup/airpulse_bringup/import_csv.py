@@ -32,8 +32,9 @@ Our topics (SI units, radians, REP 103 body FLU; what the bridge publishes):
 - ``servo/command`` (airpulse_msgs/ServoCommand): ``pulse_us`` = (pwm1, pwm2)
   (left, right, us, as logged); ``angle`` from the pulses through the default
   servo calibration (:mod:`airpulse_cpg.servo`: neutral 1400/1600 us,
-  896 us/rad, directions +1/-1); ``armed`` false until the pulses first leave
-  the disarmed 1400/1600 us pair.
+  896 us/rad, directions +1/-1); ``armed`` true from the first to the last
+  command whose pulses differ from the disarmed 1400/1600 us pair (the
+  flapping interval: 4.9..18.3 s of the shared log).
 - ``board/power`` (airpulse_msgs/PowerStatus): ``servo_current`` = (adc, vol)
   mA -> A (left, right; the columns are currents despite their names),
   ``bus_voltage`` 8.2 V (the servo rail; not measured in the log),
@@ -253,7 +254,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
         tp, p1 = sig('pwm1')
         p2 = hold(*sig('pwm2'), tp)
         moved = (p1 != DISARMED_PULSES_US[0]) | (p2 != DISARMED_PULSES_US[1])
-        armed = np.cumsum(moved) > 0
+        armed = (np.cumsum(moved) > 0) & (np.cumsum(moved[::-1])[::-1] > 0)
         for k, t_ns in enumerate(_ns(tp)):
             m = ServoCommand()
             m.header.stamp = ns_to_stamp(t_ns)
