@@ -750,11 +750,18 @@ class Plant:
             ax = (R[0][0] * F[0] + R[0][1] * F[1] + R[0][2] * F[2]) / m
             ay = (R[1][0] * F[0] + R[1][1] * F[1] + R[1][2] * F[2]) / m
             az = (R[2][0] * F[0] + R[2][1] * F[1] + R[2][2] * F[2]) / m - G0
+            if p.ground and self.pos[2] <= 0.0 and az <= 0.0:
+                # resting on the flat ground at z = 0: its reaction (world up) stops the fall
+                # and the horizontal motion, and the accelerometer feels it
+                n_up = -az * m
+                F = (F[0] + n_up * R[2][0], F[1] + n_up * R[2][1], F[2] + n_up * R[2][2])
+                ax = ay = az = 0.0
+                vel = (0.0, 0.0, 0.0)
             vel = (vel[0] + dt * ax, vel[1] + dt * ay, vel[2] + dt * az)
             pos = (self.pos[0] + dt * vel[0], self.pos[1] + dt * vel[1], self.pos[2] + dt * vel[2])
             if p.ground and pos[2] < 0.0:     # flat ground at z = 0: no penetration
                 pos = (pos[0], pos[1], 0.0)
-                vel = (0.0, 0.0, max(0.0, vel[2]))
+                vel = (vel[0], vel[1], max(0.0, vel[2]))
             self.vel = vel
             self.pos = pos
             # attitude

@@ -1,0 +1,286 @@
+"""Firmware behaviours of the simulated AirPulse board (ROS-free).
+
+:class:`SimFirmware` is what runs on the simulated ESP32: it decodes the
+host's frames (HEARTBEAT, SERVO_CMD) with the project's codec
+(:mod:`airpulse_bridge.protocol`, docs/protocol.md), drives the physics
+plant (:mod:`airpulse_bridge.plant`) with the servo pulses, samples the
+simulated sensors (:mod:`airpulse_bridge.sim_sensors`) at their rates and
+returns the board's frames (IMU, MAG, BARO, POWER, RC, HEARTBEAT, TEXT) as
+bytes for whatever transport carries them (pty, TCP, a test).
+
+Behaviours (docs/protocol.md section 4, issue 7):
+
+- Heartbeat: the board sends HEARTBEAT at ``heartbeat_rate_hz`` (5 Hz) with
+  its flags armed / watchdog_tripped / rc_override, uptime and firmware
+  version; it boots with a TEXT line.
+- Arming: the board drives the wings only while the host's arm request
+  (host HEARTBEAT ``armed``, fresher than ``host_timeout`` 0.5 s) AND the
+  newest SERVO_CMD's ``armed`` are set, no watchdog trip is pending and the
+  ELRS pilot has not taken over. Disarmed, the wings are parked at the
+  calibrated neutral pulses (stroke angle 0).
+- Servo watchdog: armed, no valid SERVO_CMD for ``servo_timeout`` (100 ms,
+  checked every plant step) or no host HEARTBEAT for ``host_timeout`` ->
+  wings to neutral, ``armed`` cleared, ``watchdog_tripped`` set in every
+  HEARTBEAT and a TEXT warning sent. The trip is cleared (and reported
+  cleared) by the next SERVO_CMD with ``armed`` while the host heartbeat
+  is fresh; the board then re-arms by the rule above.
+- ELRS override (``rc_override``, settable at run time): the board ignores
+  SERVO_CMD, reports ``rc_override`` and RC ``override_active``, and the
+  pilot's manual control is simulated as the board's own nominal rhythm
+  (3.25 Hz, zeta 45 deg, about the neutral pulses). RC frames go out at
+  ``rc_rate_hz`` with ``rc_channels``.
+- Pulses from SERVO_CMD are clamped to the board's hard limits
+  ``pulse_limits_us`` (500..2500 us) and applied at once (no queue).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from airpulse_bridge import protocol as proto
+from airpulse_bridge.plant import NOMINAL_AMPLITUDE_RAD, NOMINAL_FREQUENCY_HZ, Plant, PlantParams
+from airpulse_bridge.sim_sensors import Barometer, Imu, Magnetometer, PowerModel
+
+FIRMWARE_VERSION = 'airpulse-sim-1'
+
+
+@dataclass
+class FirmwareConfig:
+    """Rates [Hz], timeouts [s] and limits of the simulated board."""
+
+    imu_rate_hz: float = 100.0
+    mag_rate_hz: float = 50.0
+    baro_rate_hz: float = 50.0
+    power_rate_hz: float = 20.0
+    rc_rate_hz: float = 20.0
+    heartbeat_rate_hz: float = 5.0
+    servo_timeout: float = 0.1
+    host_timeout: float = 0.5
+    rc_override: bool = False
+    rc_channels: tuple[int, ...] = (1500, 1500, 1000, 1500, 1000, 1000, 1500, 1500)
+    pulse_limits_us: tuple[float, float] = (500.0, 2500.0)
+    seed: int = 0
+    firmware_version: str = FIRMWARE_VERSION
+
+    def __post_init__(self):
+        if not (100.0 <= self.imu_rate_hz <= 1000.0):
+            raise ValueError(f'imu_rate_hz = {self.imu_rate_hz!r} out of range [100, 1000]')
+        for name in ('mag_rate_hz', 'baro_rate_hz', 'power_rate_hz', 'rc_rate_hz', 'heartbeat_rate_hz',
+                     'servo_timeout', 'host_timeout'):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f'{name} = {v!r} must be a finite number > 0')
+
+
+@dataclass
+class FirmwareStats:
+    """Counters of the simulated board."""
+
+    frames_rx: int = 0
+    frames_tx: int = 0
+    servo_cmds: int = 0
+    host_heartbeats: int = 0
+    watchdog_trips: int = 0
+    ignored_servo_cmds: int = 0      # while the ELRS override is active
+    events: list[str] = field(default_factory=list)
+
+
+class SimFirmware:
+    """The simulated board: protocol in, plant + sensors, protocol out."""
+
+    def __init__(self, plant: Plant | None = None, config: FirmwareConfig | None = None,
+                 plant_params: PlantParams | None = None):
+        self.config = config or FirmwareConfig()
+        c = self.config
+        if plant is None:
+            params = plant_params or PlantParams()
+            # a 1 kHz IMU needs a plant step no longer than its period
+            if params.dt > 1.0 / c.imu_rate_hz + 1e-12:
+                params.dt = 1.0 / c.imu_rate_hz
+            plant = Plant(params)
+        self.plant = plant
+        self.calibration = plant.calibration
+        self.imu = Imu(c.imu_rate_hz, seed=c.seed)
+        self.mag = Magnetometer(c.mag_rate_hz, seed=c.seed + 1)
+        self.baro = Barometer(c.baro_rate_hz, seed=c.seed + 2)
+        self.power = PowerModel(c.power_rate_hz, seed=c.seed + 3)
+        self.encoder = proto.Encoder()
+        self.decoder = proto.Decoder()
+        self.stats = FirmwareStats()
+        self.t0 = plant.t
+        self.armed = False
+        self.watchdog_tripped = False
+        self.rc_override = bool(c.rc_override)
+        self.host_arm_request = False
+        self.last_host_heartbeat: float | None = None
+        self.last_servo_cmd: float | None = None
+        self.cmd_armed = False
+        self.cmd_pulses = tuple(self.calibration.neutral_us)
+        self.pulses = tuple(self.calibration.neutral_us)
+        self.parked_at: float | None = self.time
+        self._next_hb = 0.0
+        self._next_rc = 0.0
+        self._out: list[bytes] = []
+        self._text(proto.LEVEL_INFO, f'{c.firmware_version} up: imu {c.imu_rate_hz:g} Hz, '
+                                     f'servo watchdog {c.servo_timeout * 1e3:g} ms')
+        self._apply()
+
+    # -- clock -----------------------------------------------------------------
+
+    @property
+    def time(self) -> float:
+        """Board uptime [s] (the plant's simulated time since boot)."""
+        return self.plant.t - self.t0
+
+    def timestamp_us(self, t: float | None = None) -> int:
+        return int(round((self.time if t is None else t) * 1e6)) & 0xFFFFFFFF
+
+    # -- host input ------------------------------------------------------------
+
+    def receive(self, data: bytes) -> None:
+        """Bytes from the host: decoded and handled at the current board time."""
+        for msg in self.decoder.feed(data):
+            self.stats.frames_rx += 1
+            self.handle(msg)
+
+    def handle(self, msg) -> None:
+        now = self.time
+        self._check_watchdog(now)      # staleness is judged before the new message counts
+        if isinstance(msg, proto.Heartbeat):
+            if msg.sender != proto.SENDER_HOST:
+                return
+            self.stats.host_heartbeats += 1
+            self.last_host_heartbeat = now
+            self.host_arm_request = bool(msg.armed)
+        elif isinstance(msg, proto.ServoCmd):
+            if self.rc_override:
+                self.stats.ignored_servo_cmds += 1
+                return
+            self.stats.servo_cmds += 1
+            self.last_servo_cmd = now
+            self.cmd_armed = bool(msg.armed)
+            lo, hi = self.config.pulse_limits_us
+            self.cmd_pulses = tuple(min(hi, max(lo, float(p))) for p in msg.pulse_us)
+            if self.watchdog_tripped and self.cmd_armed and self._host_fresh(now):
+                self.watchdog_tripped = False
+                self._text(proto.LEVEL_INFO, 'servo watchdog cleared: SERVO_CMD stream resumed')
+        self._apply()
+
+    def set_rc_override(self, active: bool) -> None:
+        """The ELRS pilot takes over (True) or hands back (False)."""
+        active = bool(active)
+        if active != self.rc_override:
+            self.rc_override = active
+            self._text(proto.LEVEL_WARN if active else proto.LEVEL_INFO,
+                       'ELRS override: pilot has control, SERVO_CMD ignored' if active
+                       else 'ELRS override released')
+            self._apply()
+
+    # -- state machine ---------------------------------------------------------
+
+    def _host_fresh(self, now: float) -> bool:
+        last = self.last_host_heartbeat
+        return last is not None and now - last <= self.config.host_timeout
+
+    def _cmd_fresh(self, now: float) -> bool:
+        return self.last_servo_cmd is not None and now - self.last_servo_cmd <= self.config.servo_timeout
+
+    def _check_watchdog(self, now: float) -> None:
+        if not self.armed:
+            return
+        reason = None
+        if not self._cmd_fresh(now):
+            reason = f'no SERVO_CMD for {self.config.servo_timeout * 1e3:g} ms'
+        elif not self._host_fresh(now):
+            reason = f'no host HEARTBEAT for {self.config.host_timeout * 1e3:g} ms'
+        if reason is not None:
+            self.watchdog_tripped = True
+            self.stats.watchdog_trips += 1
+            self._text(proto.LEVEL_WARN, f'servo watchdog: {reason}; wings parked at neutral')
+            self._apply()
+
+    def _apply(self) -> None:
+        """Arming rule and the pulses it implies (docs/protocol.md, HEARTBEAT)."""
+        now = self.time
+        was = self.armed
+        self.armed = (not self.rc_override and not self.watchdog_tripped and self.host_arm_request
+                      and self._host_fresh(now) and self.cmd_armed and self._cmd_fresh(now))
+        if self.rc_override:
+            self.pulses = self._manual_pulses(now)
+        elif self.armed:
+            self.pulses = self.cmd_pulses
+        else:
+            self.pulses = tuple(self.calibration.neutral_us)
+        if self.armed != was:
+            self._text(proto.LEVEL_INFO, 'armed' if self.armed else 'disarmed: wings parked')
+        if not self.armed and not self.rc_override:
+            if self.parked_at is None:
+                self.parked_at = now
+        else:
+            self.parked_at = None
+        self.plant.set_servo_pulses(*self.pulses)
+
+    def _manual_pulses(self, now: float) -> tuple[float, float]:
+        """The simulated pilot's manual rhythm: nominal zeta sin(2 pi f t) about neutral."""
+        y = -NOMINAL_AMPLITUDE_RAD * math.sin(2 * math.pi * NOMINAL_FREQUENCY_HZ * now)
+        return self.calibration.angle_to_pulse(y, 0), self.calibration.angle_to_pulse(y, 1)
+
+    # -- output ----------------------------------------------------------------
+
+    def _send(self, msg) -> None:
+        self._out.append(self.encoder.encode(msg))
+        self.stats.frames_tx += 1
+
+    def _text(self, level: int, text: str) -> None:
+        self.stats.events.append(text)
+        self._send(proto.Text(timestamp_us=self.timestamp_us(), level=level, text=text[:200]))
+
+    def heartbeat(self) -> proto.Heartbeat:
+        return proto.Heartbeat(sender=proto.SENDER_BOARD, armed=self.armed,
+                               watchdog_tripped=self.watchdog_tripped, rc_override=self.rc_override,
+                               uptime_ms=int(self.time * 1e3) & 0xFFFFFFFF,
+                               firmware_version=self.config.firmware_version)
+
+    def advance(self, duration: float) -> bytes:
+        """Run the board for ``duration`` seconds of simulated time; return its frames."""
+        plant = self.plant
+        dt = plant.p.dt
+        n = max(0, int(round(duration / dt)))
+        c = self.config
+        for _ in range(n):
+            now = self.time
+            self._check_watchdog(now)
+            if self.rc_override:
+                self.pulses = self._manual_pulses(now)
+                plant.set_servo_pulses(*self.pulses)
+            plant.step()
+            now = self.time
+            self.imu.accumulate(plant.specific_force, plant.omega)
+            if self.imu.due(now):
+                s = self.imu.sample(now)
+                self._send(proto.Imu(timestamp_us=self.timestamp_us(now), accel=s.accel, gyro=s.gyro,
+                                     temperature=s.temperature))
+            if self.mag.due(now):
+                self._send(proto.Mag(timestamp_us=self.timestamp_us(now),
+                                     magnetic_field=self.mag.sample(now, plant.q)))
+            if self.baro.due(now):
+                pa, temp = self.baro.sample(now, plant.state().imu_position[2])
+                self._send(proto.Baro(timestamp_us=self.timestamp_us(now), pressure=pa, temperature=temp))
+            if self.power.due(now):
+                v, cur = self.power.sample(now, plant.servo_work)
+                self._send(proto.Power(timestamp_us=self.timestamp_us(now), bus_voltage=v,
+                                       servo_current=cur))
+            if now >= self._next_rc - 1e-9:
+                self._next_rc += 1.0 / c.rc_rate_hz
+                ch = list(c.rc_channels)
+                if len(ch) > 4:   # the override switch channel
+                    ch[4] = 2000 if self.rc_override else 1000
+                self._send(proto.Rc(timestamp_us=self.timestamp_us(now), override_active=self.rc_override,
+                                    channels=tuple(ch)))
+            if now >= self._next_hb - 1e-9:
+                self._next_hb += 1.0 / c.heartbeat_rate_hz
+                self._send(self.heartbeat())
+        out = b''.join(self._out)
+        self._out.clear()
+        return out

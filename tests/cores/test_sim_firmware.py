@@ -1,0 +1,136 @@
+"""Simulated board firmware (ROS-free): rates, arming, servo watchdog, ELRS override.
+
+Spoken through the project's codec (airpulse_bridge.protocol), as the host does.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from airpulse_bridge import protocol as proto
+from airpulse_bridge.sim_firmware import FirmwareConfig, SimFirmware
+
+
+class Host:
+    """A minimal host: heartbeats at 5 Hz, SERVO_CMD at 100 Hz, decodes the board."""
+
+    def __init__(self, fw: SimFirmware):
+        self.fw = fw
+        self.enc = proto.Encoder()
+        self.dec = proto.Decoder()
+        self.msgs: list = []
+        self.seq = 0
+
+    def heartbeat(self, armed=True):
+        self.fw.receive(self.enc.encode(proto.Heartbeat(sender=proto.SENDER_HOST, armed=armed)))
+
+    def servo(self, pulses=(1500, 1500), armed=True):
+        self.seq += 1
+        self.fw.receive(self.enc.encode(proto.ServoCmd(sequence=self.seq, armed=armed, pulse_us=pulses)))
+
+    def run(self, duration, send_servo=True, send_hb=True, pulses=(1500, 1500), armed=True):
+        for k in range(int(round(duration / 0.01))):
+            if send_hb and k % 20 == 0:
+                self.heartbeat(armed)
+            if send_servo:
+                self.servo(pulses, armed)
+            self.msgs += self.dec.feed(self.fw.advance(0.01))
+
+    def of(self, cls):
+        return [m for m in self.msgs if isinstance(m, cls)]
+
+
+def test_board_streams_every_sensor_at_its_rate_and_boots_with_text():
+    fw = SimFirmware()
+    host = Host(fw)
+    host.run(1.0, send_servo=False, send_hb=False)
+    counts = Counter(type(m).__name__ for m in host.msgs)
+    assert abs(counts['Imu'] - 100) <= 1
+    assert abs(counts['Mag'] - 50) <= 1 and abs(counts['Baro'] - 50) <= 1
+    assert abs(counts['Power'] - 20) <= 1 and abs(counts['Rc'] - 20) <= 1
+    assert abs(counts['Heartbeat'] - 5) <= 1
+    hb = host.of(proto.Heartbeat)[-1]
+    assert hb.sender == proto.SENDER_BOARD and not hb.armed and hb.firmware_version
+    assert 'up' in host.of(proto.Text)[0].text
+    imu = host.of(proto.Imu)
+    stamps = [m.timestamp_us for m in imu]
+    assert all(abs(d - 10_000) <= 1 for d in np.diff(stamps))
+    assert host.dec.stats.rejected == 0
+
+
+def test_imu_up_to_1_khz_and_rate_checked():
+    fw = SimFirmware(config=FirmwareConfig(imu_rate_hz=1000.0))
+    host = Host(fw)
+    host.run(0.5, send_servo=False, send_hb=False)
+    assert abs(len(host.of(proto.Imu)) - 500) <= 1
+    assert fw.plant.p.dt <= 0.001
+    with pytest.raises(ValueError, match='imu_rate_hz'):
+        FirmwareConfig(imu_rate_hz=2000.0)
+
+
+def test_arms_only_with_host_arm_request_and_armed_servo_cmd():
+    fw = SimFirmware()
+    host = Host(fw)
+    host.run(0.2, send_hb=False, pulses=(1700, 1300))
+    assert not fw.armed and fw.pulses == tuple(fw.calibration.neutral_us)
+    host.run(0.2, armed=False, pulses=(1700, 1300))
+    assert not fw.armed
+    host.run(0.3, pulses=(1700, 1300))
+    assert fw.armed and fw.pulses == (1700, 1300)
+    assert host.of(proto.Heartbeat)[-1].armed
+
+
+def test_servo_watchdog_parks_the_wings_within_100_ms_and_reports_it():
+    fw = SimFirmware()
+    host = Host(fw)
+    host.run(1.0, pulses=(1800, 1200))
+    assert fw.armed
+    last_cmd = fw.time
+    step = fw.plant.p.dt
+    while fw.pulses != tuple(fw.calibration.neutral_us):
+        host.msgs += host.dec.feed(fw.advance(step))
+        assert fw.time - last_cmd <= 0.1 + step + 1e-9
+    assert fw.watchdog_tripped and not fw.armed and fw.stats.watchdog_trips == 1
+    assert fw.plant.target == pytest.approx([0.0, 0.0])      # servo targets at neutral
+    host.run(0.3, send_servo=False)                            # the host keeps heart-beating
+    hb = host.of(proto.Heartbeat)[-1]
+    assert hb.watchdog_tripped and not hb.armed
+    assert any('watchdog' in t.text for t in host.of(proto.Text) if t.level == proto.LEVEL_WARN)
+    assert abs(fw.plant.state().wing_angle[0]) < 0.02       # the wings did reach neutral
+    host.run(0.3, pulses=(1800, 1200))                          # the stream resumes: re-arm
+    assert fw.armed and not fw.watchdog_tripped and not host.of(proto.Heartbeat)[-1].watchdog_tripped
+
+
+def test_host_heartbeat_loss_also_trips_the_watchdog():
+    fw = SimFirmware()
+    host = Host(fw)
+    host.run(0.5, pulses=(1800, 1200))
+    assert fw.armed
+    host.run(0.7, send_hb=False, pulses=(1800, 1200))
+    assert fw.watchdog_tripped and not fw.armed
+
+
+def test_elrs_override_ignores_servo_cmd_and_flies_the_pilot_rhythm():
+    fw = SimFirmware(config=FirmwareConfig(rc_override=True))
+    host = Host(fw)
+    host.run(1.0, pulses=(2000, 1000))
+    assert not fw.armed and fw.rc_override and fw.stats.ignored_servo_cmds >= 90
+    assert host.of(proto.Heartbeat)[-1].rc_override
+    assert all(m.override_active for m in host.of(proto.Rc))
+    wing = fw.plant.state().wing_angle
+    assert fw.plant.trackers[0].amplitude > 0.5 and abs(wing[0] - wing[1]) < 0.05   # flapping
+    fw.set_rc_override(False)
+    host.run(0.3, pulses=(2000, 1000))
+    assert fw.armed and fw.pulses == (2000, 1000)
+
+
+def test_pulses_clamped_to_hard_limits_and_garbage_survived():
+    fw = SimFirmware()
+    host = Host(fw)
+    fw.receive(b'\x00\x13\x37garbage\xff\x00' + bytes(range(1, 255)) + b'\x00')
+    host.run(0.3, pulses=(100, 3000))
+    assert fw.armed and fw.pulses == (500.0, 2500.0)
+    assert fw.decoder.stats.rejected >= 1
