@@ -167,6 +167,7 @@ def test_stroke_stays_continuous_through_modulation_steps():
     assert max(abs(s.a) for s in states) <= a_max
     w = [s.phase for s in states]
     assert np.all(np.diff(w) > 0.0)                               # monotonic phase
+    assert min(s.phase_rate for s in states) > 0.0                # extended law: (pi f + A_dot sin w)/p
 
 
 def test_a_beyond_margin_is_clamped_and_reported():

@@ -67,13 +67,6 @@ class Rig:
             self.ctx.executor.spin_once(timeout_sec=0.002)
 
 
-def _cycles_window(angles, stamps_s, freq, cycles):
-    """Samples of the last ``cycles`` whole cycles (by stamp)."""
-    t_end = stamps_s[-1]
-    keep = stamps_s > t_end - cycles / freq
-    return angles[keep]
-
-
 def test_modulation_step_gives_per_wing_delta_and_a_at_the_servo_output(ros_context):
     rig = Rig(ros_context)
     rig.pump(1.0)                                                    # armed, zero modulation: ramp-up
@@ -91,16 +84,27 @@ def test_modulation_step_gives_per_wing_delta_and_a_at_the_servo_output(ros_cont
     assert (s.a_left, s.a_right) == pytest.approx((0.25, -0.15), abs=1e-6)
     assert s.amplitude == pytest.approx(ZETA) and s.frequency == pytest.approx(F)
     assert not s.modulation_stale and not s.a_clamped
-    # ... and what the servos get: mean stroke angle over whole cycles = delta (the time mean of
-    # sin(omega) over a STAR cycle is 0), fraction of samples on the downstroke = 1/2 - 2A/pi
-    ang = np.array([c.angle for c in cmds])
-    t = np.array([stamp_to_ns(c.header.stamp) for c in cmds]) * 1e-9
+    # ... and what the servos get. Pair each command with the state of the same step (same stamp):
+    # angle + zeta sin(omega) = delta exactly (y = delta - zeta sin(omega)); the STAR timing from
+    # the same samples: between steps 0.5 d(omega) - pi f dt = A d(sin omega) (the invariant of
+    # paper appendix Eq. cos_integrated, A constant); and the time the wing spends moving down.
+    by_stamp = {stamp_to_ns(st.header.stamp): st for st in states}
+    pairs = [(c, by_stamp[stamp_to_ns(c.header.stamp)]) for c in cmds
+             if stamp_to_ns(c.header.stamp) in by_stamp]
+    assert len(pairs) > 200
+    t = np.array([stamp_to_ns(c.header.stamp) for c, _ in pairs]) * 1e-9
     for wing, (delta, a) in enumerate(((0.10, 0.25), (-0.05, -0.15))):
-        win = _cycles_window(ang[:, wing], t, F, 9)
-        assert np.mean(win) == pytest.approx(delta, abs=0.02)
-        down = np.mean(np.diff(win) < 0.0)
-        assert down == pytest.approx(0.5 - 2.0 * a / math.pi, abs=0.03)
-        assert np.ptp(win) == pytest.approx(2.0 * ZETA, rel=0.05)
+        ang = np.array([c.angle[wing] for c, _ in pairs])
+        w = np.array([(st.phase_left, st.phase_right)[wing] for _, st in pairs])
+        assert np.allclose(ang + ZETA * np.sin(w), delta, atol=1e-9)
+        dt = np.diff(t)
+        ok = (dt < 4.0 * 0.01) & (dt > 0.25 * 0.01)             # steps the node did not clamp
+        lhs = 0.5 * np.diff(w)[ok] - math.pi * F * dt[ok]
+        a_fit = np.dot(np.diff(np.sin(w))[ok], lhs) / np.dot(np.diff(np.sin(w))[ok], np.diff(np.sin(w))[ok])
+        assert a_fit == pytest.approx(a, abs=1e-3)
+        down = np.sum(dt[np.diff(ang) < 0.0]) / np.sum(dt)
+        assert down == pytest.approx(0.5 - 2.0 * a / math.pi, abs=0.05)
+        assert np.ptp(ang) == pytest.approx(2.0 * ZETA, rel=0.05)
     # pulses follow the calibration, angle positive = wing up on both (mirror) servos
     for c in cmds[-20:]:
         assert c.pulse_us[0] == round(LEFT_DEFAULT.neutral_us + LEFT_DEFAULT.us_per_rad * c.angle[0])

@@ -30,8 +30,9 @@ Modes (``mode``, read-only)
   to one servo period of latency).
 
 In both modes a step advances the rhythm by the node-clock time since the previous step, clamped
-to [0.25, 4] servo periods: late or missed ticks (a loaded machine) do not slow the rhythm, and the
-exact phase integration of :class:`airpulse_cpg.star.StarOscillator` makes the step size free.
+to [0.25 servo periods, max(4 servo periods, 20 ms)]: late or missed ticks (a loaded machine) do
+not slow the rhythm, and the exact phase integration of :class:`airpulse_cpg.star.StarOscillator`
+makes the step size free.
 
 Fallbacks
 - Stale: no valid modulation for ``modulation_timeout`` (0.2 s; node clock against the receive
@@ -244,7 +245,7 @@ class StarCpgNode(Node):
         dt = (now - self._last_step_ns) * 1e-9
         if not math.isfinite(dt) or dt <= 0.0:
             return self._h
-        return min(max(dt, 0.25 * self._h), 4.0 * self._h)
+        return min(max(dt, 0.25 * self._h), max(4.0 * self._h, 0.02))
 
     def _on_timer(self) -> None:
         now = self._now_ns()

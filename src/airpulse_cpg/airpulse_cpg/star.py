@@ -326,6 +326,7 @@ class StarOscillator:
         self._coef = reciprocal_coefficients(t['a'], self._harmonics) if self.smoothing == 'r' else None
         self._coef_a = t['a']
         self._converged = True
+        self._a_dot = 0.0
         self._omega = float(phase)
         self._state = self._make_state()
 
@@ -354,6 +355,7 @@ class StarOscillator:
             self._a_s = self._a_limited
 
         omega = self._omega
+        self._a_dot = (self._a_s - a_prev) / dt if self.law == 'extended' else 0.0
         if self.law == 'extended' and self._a_s != a_prev:
             # Invariant-preserving update (integral of the A_dot sin(omega)/p term of the extended law).
             omega = solve_phase_step(omega, self._a_s, (self._a_s - a_prev) * math.sin(omega))
@@ -399,7 +401,8 @@ class StarOscillator:
         return omega
 
     def _phase_rate(self) -> float:
-        k = math.pi * self._f
+        """``(pi f + A_dot sin(omega)) r`` (extended law; ``A_dot = 0`` for the standard law)."""
+        k = math.pi * self._f + self._a_dot * math.sin(self._omega)
         if self.smoothing == 'r' and not self._converged:
             return k * self._r_smooth(self._omega)
         return k / (0.5 - self._a_s * math.cos(self._omega))
