@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -25,9 +26,13 @@ from rosbags.highlevel import AnyReader
 
 from airpulse_bringup import bag
 
-# Publisher process: deterministic values per topic index k, reliable QoS; publishes on a topic
-# only once it has `subs` subscribers (the recorder picked it up); waits for all acks at the end
-# and prints the per-topic counts it sent as JSON.
+# Topics live under a namespace of this test run, so a graph of another test that happens to share
+# the ROS domain cannot add messages to them.
+NS = f'rectest{os.getpid()}'
+
+# Publisher process (node namespace NS): deterministic values per topic index k, reliable QoS;
+# publishes on a topic only once it has `subs` subscribers (the recorder picked it up); waits
+# for all acks at the end and prints the per-topic counts it sent as JSON.
 PUBLISHER = r'''
 import json, sys, time
 import rclpy
@@ -38,7 +43,7 @@ from airpulse_msgs.msg import Modulation, AttitudeEstimate, CpgState, LinkStatus
 
 rate, duration, late_s, subs = float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
 rclpy.init()
-node = rclpy.create_node('test_publishers')
+node = rclpy.create_node('test_publishers', namespace=sys.argv[5])
 rel = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
 latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -89,7 +94,7 @@ node.destroy_node(); rclpy.shutdown()
 
 
 def _start_publishers(g, rate=100.0, duration=10.0, late_s=2.0, subs=1):
-    args = [str(rate), str(duration), str(late_s), str(subs)]
+    args = [str(rate), str(duration), str(late_s), str(subs), NS]
     return g.start_command([sys.executable, '-c', PUBLISHER, *args], name='publishers')
 
 
@@ -132,7 +137,7 @@ def _wait_exit(g, proc, timeout):
 def test_records_a_graph_for_10_s_readable_by_rosbags_and_mcap_ros2(ros_graph, tmp_path):
     g = ros_graph
     path = tmp_path / 'flight'
-    rec = g.start('recorder', '-p', f'bag:={path}', '-p', 'exclude_regex:=^/(rosout|parameter_events)$',
+    rec = g.start('recorder', '-p', f'bag:={path}', '-p', f'include_regex:=^/{NS}/',
                   '-p', 'discovery_period_s:=0.2')
     assert g.wait_for_node('recorder'), g.output(rec)
     pubs = _start_publishers(g, duration=10.0, late_s=2.0)
@@ -143,59 +148,61 @@ def test_records_a_graph_for_10_s_readable_by_rosbags_and_mcap_ros2(ros_graph, t
 
     meta = _meta(path)
     counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
-    assert counts == {'/' + k: v for k, v in sent.items()}, g.output(rec)
+    assert counts == {f'/{NS}/{k}': v for k, v in sent.items()}, g.output(rec)
     assert meta['message_count'] == sum(sent.values())
     types = {t['topic_metadata']['name']: t['topic_metadata']['type']
              for t in meta['topics_with_message_count']}
-    assert types['/imu/data_raw'] == 'sensor_msgs/msg/Imu'
-    assert types['/attitude'] == 'airpulse_msgs/msg/AttitudeEstimate'
+    assert types[f'/{NS}/imu/data_raw'] == 'sensor_msgs/msg/Imu'
+    assert types[f'/{NS}/attitude'] == 'airpulse_msgs/msg/AttitudeEstimate'
     qos = {t['topic_metadata']['name']: t['topic_metadata']['offered_qos_profiles']
            for t in meta['topics_with_message_count']}
-    assert qos['/imu/data_raw'][0]['reliability'] == 'reliable'
-    assert qos['/board/link'][0]['durability'] == 'transient_local'
+    assert qos[f'/{NS}/imu/data_raw'][0]['reliability'] == 'reliable'
+    assert qos[f'/{NS}/board/link'][0]['durability'] == 'transient_local'
     assert 9.0e9 < meta['duration']['nanoseconds'] < 12e9
 
     for got in (_rosbags(path), _mcap_ros2(path)):
         assert {k: len(v) for k, v in got.items()} == counts
     rb = _rosbags(path)
-    for k, (t, m) in enumerate(rb['/imu/data_raw']):
+    for k, (t, m) in enumerate(rb[f'/{NS}/imu/data_raw']):
         assert math.isclose(m.angular_velocity.x, k * 1e-3) and m.header.frame_id == 'imu_link'
         assert m.orientation_covariance[0] == -1.0 and m.linear_acceleration.z == 9.81
         stamp = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
         assert 0 <= t - stamp < 2e9   # log time = reception, after the publisher's stamp
-    for k, (_, m) in enumerate(rb['/control/modulation']):
+    for k, (_, m) in enumerate(rb[f'/{NS}/control/modulation']):
         assert m.channel == 1 and m.armed == (k % 2 == 0) and math.isclose(m.a_s, k * 1e-4)
         assert math.isclose(m.delta_d, -k * 1e-5)
-    for k, (_, m) in enumerate(rb['/attitude']):
+    for k, (_, m) in enumerate(rb[f'/{NS}/attitude']):
         assert math.isclose(m.pitch, -k * 1e-3) and m.rls_adaptive == (k % 3 == 0) and m.pitch_slow == 0.5
-    for k, (_, m) in enumerate(rb['/cpg/state']):
+    for k, (_, m) in enumerate(rb[f'/{NS}/cpg/state']):
         assert math.isclose(m.phase_left, k * 0.1) and m.frequency == 8.0 and m.a_clamped == (k % 5 == 0)
-    (_, link), = rb['/board/link']
+    (_, link), = rb[f'/{NS}/board/link']
     assert link.connected and link.port == 'sim://test' and link.frames_rx == 42
 
     mr = _mcap_ros2(path)
-    for k, (message, m) in enumerate(mr['/attitude']):
+    for k, (message, m) in enumerate(mr[f'/{NS}/attitude']):
         assert math.isclose(m.pitch, -k * 1e-3)
         assert message.publish_time <= message.log_time   # publish time: the publisher's source stamp
-    assert all(math.isclose(m.a_s, k * 1e-4) for k, (_, m) in enumerate(mr['/control/modulation']))
+    assert all(math.isclose(m.a_s, k * 1e-4) for k, (_, m) in enumerate(mr[f'/{NS}/control/modulation']))
     with open(path / 'flight_0.mcap', 'rb') as f:
         summary = make_reader(f).get_summary()
     chans = {c.topic: c for c in summary.channels.values()}
-    assert 'offered_qos_profiles' in chans['/cpg/state'].metadata
+    assert 'offered_qos_profiles' in chans[f'/{NS}/cpg/state'].metadata
     assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
     assert all(ci.compression == 'zstd' for ci in summary.chunk_indexes)
 
 
 def test_sigkill_leaves_all_but_the_last_second_and_repair_restores_metadata(ros_graph, tmp_path):
-    from airpulse_msgs.msg import Modulation
+    from sensor_msgs.msg import Imu
 
     g = ros_graph
     path = tmp_path / 'killed'
     rec = g.start('recorder', '-p', f'bag:={path}', '-p', 'discovery_period_s:=0.2')
     assert g.wait_for_node('recorder'), g.output(rec)
-    seen = g.collect('control/modulation', Modulation)  # progress; imu/data_raw is gated by the recorder
     pubs = _start_publishers(g, duration=8.0, late_s=100.0, subs=1)
-    assert g.spin_until(lambda: len(seen) >= 350, timeout=25), g.output(pubs)  # 3.5 s of flight
+    # the recorder subscribes imu/data_raw (so the publisher starts there); then 2.5 s of flight
+    assert g.wait_for_subscribers(f'{NS}/imu/data_raw', 1, timeout=20), g.output(rec)
+    seen = g.collect(f'{NS}/imu/data_raw', Imu)
+    assert g.spin_until(lambda: len(seen) >= 250, timeout=20), g.output(pubs)
     killed_ns = time.time_ns()
     rec.kill()
     rec.wait(timeout=5)
@@ -209,13 +216,13 @@ def test_sigkill_leaves_all_but_the_last_second_and_repair_restores_metadata(ros
     got = _rosbags(path)
     counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
     assert {k: len(v) for k, v in got.items() if v} == {k: v for k, v in counts.items() if v}
-    assert '/rosout' in counts and '/control/modulation' in counts   # rosbag2 -a also records /rosout
-    imu = got['/imu/data_raw']
+    assert '/rosout' in counts and f'/{NS}/control/modulation' in counts   # rosbag2 -a also records /rosout
+    imu = got[f'/{NS}/imu/data_raw']
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in imu]
     # a gap-free prefix of what was sent, up to about one second before the kill
     assert [m.angular_velocity.x for _, m in imu] == pytest.approx([k * 1e-3 for k in range(len(imu))])
     assert killed_ns - stamps[-1] < 1.6e9, (killed_ns - stamps[-1]) / 1e9
-    assert len(imu) >= 200
+    assert len(imu) >= 100
     assert sum(len(v) for v in _mcap_ros2(path).values()) == meta['message_count']
     assert bag.main(['info', str(path)]) == 0
 
@@ -223,7 +230,7 @@ def test_sigkill_leaves_all_but_the_last_second_and_repair_restores_metadata(ros
 def test_sigint_with_a_listed_topic_only(ros_graph, tmp_path):
     g = ros_graph
     path = tmp_path / 'listed'
-    rec = g.start('recorder', '-p', f'bag:={path}', '-p', 'topics:=[cpg/state]',
+    rec = g.start('recorder', '-p', f'bag:={path}', '-p', f'topics:=[{NS}/cpg/state]',
                   '-p', 'discovery_period_s:=0.2')
     assert g.wait_for_node('recorder'), g.output(rec)
     pubs = _start_publishers(g, duration=1.0, late_s=100.0, subs=1)
@@ -232,7 +239,7 @@ def test_sigint_with_a_listed_topic_only(ros_graph, tmp_path):
     assert g.stop(rec, signal.SIGINT) == 0, g.output(rec)
     meta = _meta(path)
     assert [(t['topic_metadata']['name'], t['message_count']) for t in meta['topics_with_message_count']] == [
-        ('/cpg/state', sent['cpg/state'])]
+        (f'/{NS}/cpg/state', sent['cpg/state'])]
     assert sent['cpg/state'] >= 90 and sent['imu/data_raw'] == 0
 
 
@@ -279,3 +286,38 @@ def test_filters_and_bad_parameters(ros_context, tmp_path):
     assert mixed.reliability == ReliabilityPolicy.BEST_EFFORT
     assert mixed.durability == DurabilityPolicy.VOLATILE
     assert mixed.depth == 100
+
+
+def test_best_effort_publisher_joining_downgrades_the_subscription(ros_context, tmp_path):
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from sensor_msgs.msg import Imu
+
+    from airpulse_bringup.recorder_node import RecorderNode
+
+    ctx = ros_context
+    rec = RecorderNode(context=ctx.context, parameter_overrides=[
+        Parameter('bag', value=str(tmp_path / 'qos')), Parameter('topics', value=[f'{NS}/imu/data_raw']),
+        Parameter('discovery_period_s', value=0.1)])
+    ctx.add_node(rec)
+    pub_node = ctx.create_node('qos_publishers')
+    reliable = pub_node.create_publisher(Imu, f'{NS}/imu/data_raw', QoSProfile(depth=10,
+                                         reliability=ReliabilityPolicy.RELIABLE))
+    assert ctx.spin_until(lambda: reliable.get_subscription_count() == 1, timeout=10)
+    assert rec.subscription_qos(f'/{NS}/imu/data_raw').reliability == ReliabilityPolicy.RELIABLE
+    best_effort = pub_node.create_publisher(Imu, f'{NS}/imu/data_raw', qos_profile_sensor_data)
+
+    def matched():   # the recorder resubscribed best effort: both publishers reach it
+        return (rec.subscription_qos(f'/{NS}/imu/data_raw').reliability == ReliabilityPolicy.BEST_EFFORT
+                and best_effort.get_subscription_count() == 1 and reliable.get_subscription_count() == 1)
+    assert ctx.spin_until(matched, timeout=10)
+    m = Imu()
+    m.angular_velocity.z = 0.5
+    topic = f'/{NS}/imu/data_raw'
+    assert ctx.spin_until(lambda: (best_effort.publish(m), rec.received[topic] >= 3)[1], timeout=10)
+    rec.close()
+    meta = _meta(tmp_path / 'qos')
+    (topic,) = meta['topics_with_message_count']
+    assert topic['message_count'] == rec.received[f'/{NS}/imu/data_raw']
+    assert sorted(q['reliability'] for q in topic['topic_metadata']['offered_qos_profiles']) == [
+        'best_effort', 'reliable']

@@ -215,13 +215,21 @@ class RecorderNode(Node):
         sub = self.create_subscription(msg_type, topic, on_message, qos, raw=True)
         self._subs[topic] = (sub, type_name, qos, n_publishers)
 
+    def subscription_qos(self, topic: str) -> QoSProfile | None:
+        """The QoS the recorder subscribes ``topic`` (absolute name) with; None if not recorded."""
+        known = self._subs.get(topic)
+        return None if known is None else known[2]
+
     def _publishers_changed(self, topic, infos) -> None:
         sub, type_name, qos, _ = self._subs[topic]
         offered = [i.qos_profile for i in infos if i.topic_type == type_name]
         self.bag.set_offered_qos(topic, offered)
         new = adapted_qos(offered, self._depth)
-        if new.reliability != qos.reliability or new.durability != qos.durability:
-            # a best-effort or volatile publisher joined: a stricter subscription would not match it
+        weaker = ((new.reliability == ReliabilityPolicy.BEST_EFFORT and qos.reliability != new.reliability)
+                  or (new.durability == DurabilityPolicy.VOLATILE and qos.durability != new.durability))
+        if weaker:
+            # a best-effort or volatile publisher joined: the stricter subscription would not match it
+            # (never upgraded: a best-effort subscription matches every publisher)
             self.get_logger().info(
                 f'{topic}: publishers changed, resubscribing {new.reliability.name.lower()}')
             self.destroy_subscription(sub)
