@@ -170,6 +170,11 @@ class EstimatorNode(Node):
         self._bad_msgs = 0
         self._last_report: dict[str, int] = {}
         self._mounting = self.core.mounting
+        self._body_frame = p['body_frame_id']
+        self._att = AttitudeEstimate(check_fields=False)
+        self._imu_out = Imu(check_fields=False)
+        self._cov_set = None
+        self._gcov_key = self._acov_key = None
 
         self.pub_imu = self.create_publisher(Imu, 'imu/data', SENSOR_QOS)
         self.pub_att = self.create_publisher(AttitudeEstimate, 'attitude', COMMAND_QOS)
@@ -252,11 +257,13 @@ class EstimatorNode(Node):
         core = self.core
         if not core.update(t, gyro, accel, mag, self._phase(t)):
             return
-        frame = self.p['body_frame_id'] or msg.header.frame_id
+        frame = self._body_frame or msg.header.frame_id
         qw, qx, qy, qz = core.q
         wx, wy, wz = core.rates
 
-        att = AttitudeEstimate()
+        # the two outputs are pre-built (check_fields off: every value here is a finite float)
+        # and refilled per sample; publish() serialises at once, so reuse is safe
+        att = self._att
         att.header.stamp = st
         att.header.frame_id = frame
         att.roll = core.roll
@@ -274,38 +281,46 @@ class EstimatorNode(Node):
         att.gyro_saturated = core.gyro_saturated
         self.pub_att.publish(att)
 
-        out = Imu()
+        out = self._imu_out
         out.header.stamp = st
         out.header.frame_id = frame
         o = out.orientation
         o.w, o.x, o.y, o.z = qw, qx, qy, qz
-        d = self._cov_diag
-        out.orientation_covariance = [d, 0.0, 0.0, 0.0, d, 0.0, 0.0, 0.0, d]
+        if self._cov_diag != self._cov_set:
+            d = self._cov_set = self._cov_diag
+            out.orientation_covariance = [d, 0.0, 0.0, 0.0, d, 0.0, 0.0, 0.0, d]
         av = out.angular_velocity
         av.x, av.y, av.z = wx, wy, wz
-        la = out.linear_acceleration
-        if self._mounting.is_identity:
-            ax, ay, az = accel
-            gcov = [float(v) for v in msg.angular_velocity_covariance]
-            acov = [float(v) for v in msg.linear_acceleration_covariance]
-        else:
-            R = self._mounting.matrix
-            ax, ay, az = self._mounting.apply(*accel)
-            gcov = _rotate_cov(R, msg.angular_velocity_covariance)
-            acov = _rotate_cov(R, msg.linear_acceleration_covariance)
+        ax, ay, az = accel if self._mounting.is_identity else self._mounting.apply(*accel)
         if core.accel_rejected:  # never republish a non-finite accelerometer
             ax, ay, az = (v if math.isfinite(v) else 0.0 for v in (ax, ay, az))
-            acov = [-1.0] + [0.0] * 8      # REP 145 / sensor_msgs: element 0 = -1 means "no estimate"
+        la = out.linear_acceleration
+        la.x, la.y, la.z = ax, ay, az
+        gkey = tuple(msg.angular_velocity_covariance)
+        akey = (core.accel_rejected, tuple(msg.linear_acceleration_covariance))
+        if gkey != self._gcov_key or akey != self._acov_key:
+            self._set_covariances(out, gkey, akey)
+        self.pub_imu.publish(out)
+
+    def _set_covariances(self, out: Imu, gkey, akey) -> None:
+        """Rotated, finite input covariances on imu/data (recomputed only when they change)."""
+        self._gcov_key, self._acov_key = gkey, akey
+        rejected, acov_in = akey
+        if self._mounting.is_identity:
+            gcov, acov = [float(v) for v in gkey], [float(v) for v in acov_in]
+        else:
+            R = self._mounting.matrix
+            gcov, acov = _rotate_cov(R, gkey), _rotate_cov(R, acov_in)
+        if rejected:
+            acov = [-1.0] + [0.0] * 8      # sensor_msgs/Imu: element 0 = -1 means "no estimate"
         if not all(math.isfinite(v) for v in gcov):
             self._bad_msgs += 1
             gcov = [-1.0] + [0.0] * 8
         if not all(math.isfinite(v) for v in acov):
             self._bad_msgs += 1
             acov = [-1.0] + [0.0] * 8
-        la.x, la.y, la.z = ax, ay, az
         out.angular_velocity_covariance = gcov
         out.linear_acceleration_covariance = acov
-        self.pub_imu.publish(out)
 
     # ------------------------------------------------------------------ diagnostics
     def counters(self) -> dict[str, int]:
