@@ -42,9 +42,9 @@ class PtyPort:
 
     def write(self, data):
         try:
-            os.write(self.master, data)
+            return os.write(self.master, data) == len(data)
         except (BlockingIOError, OSError):
-            pass  # nobody reading (bridge between opens): the bytes are lost, as on a wire
+            return False  # nobody reading (bridge between opens): the bytes are lost, as on a wire
 
     def read(self):
         try:
@@ -78,11 +78,13 @@ class TcpPort:
         return self.conn.fileno() if self.conn is not None else self.srv.fileno()
 
     def write(self, data):
-        if self.conn is not None:
-            try:
-                self.conn.sendall(data)
-            except OSError:
-                pass
+        if self.conn is None:
+            return False
+        try:
+            self.conn.sendall(data)
+        except OSError:
+            return False
+        return True
 
     def read(self):
         if self.conn is None:
@@ -141,8 +143,8 @@ class FakeBoard:
 
     def send(self, msg):
         with self._lock:
-            self.port.write(self.enc.encode(msg))
-            self.intact_sent += 1
+            if self.port.write(self.enc.encode(msg)):
+                self.intact_sent += 1
 
     def send_raw(self, data):
         with self._lock:

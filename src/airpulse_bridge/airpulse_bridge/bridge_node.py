@@ -187,6 +187,7 @@ class BoardBridge(Node):
         self.clock_map.reset()
         with self._lock:
             self._port_open = True
+            self._hb_mono = None  # connected again only on a heartbeat through this opening
         self.get_logger().info(f'port {self.p["port"]} open' +
                                (f' (reconnect {self.link.reconnects})' if self.link.reconnects else ''))
 
