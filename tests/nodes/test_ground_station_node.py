@@ -12,6 +12,7 @@ published messages (CDR bytes, decoded back here) after subscribing.
 from __future__ import annotations
 
 import json
+import math
 import socket
 import struct
 import subprocess
@@ -22,7 +23,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Imu
 from websockets.sync.client import connect
 
-from airpulse_msgs.msg import LinkStatus, PowerStatus
+from airpulse_msgs.msg import AttitudeEstimate, ControllerStatus, LinkStatus, Modulation, PowerStatus
 from airpulse_ros import SENSOR_QOS, STATE_QOS
 
 # The Foxglove WebSocket protocol v1 (ws-protocol spec). foxglove-sdk 0.30 negotiates it under the
@@ -112,6 +113,9 @@ def test_advertises_graph_topics_and_relays_messages(ros_graph):
     imu_pub = g.node.create_publisher(Imu, 'imu/data_raw', SENSOR_QOS)
     link_pub = g.node.create_publisher(LinkStatus, 'board/link', STATE_QOS)
     power_pub = g.node.create_publisher(PowerStatus, 'board/power', 10)
+    att_pub = g.node.create_publisher(AttitudeEstimate, 'attitude', 10)
+    ctl_pub = g.node.create_publisher(ControllerStatus, 'control/status', 10)
+    mod_pub = g.node.create_publisher(Modulation, 'control/modulation', 10)
     seq = [0]
 
     def publish():
@@ -124,6 +128,10 @@ def test_advertises_graph_topics_and_relays_messages(ros_graph):
         imu_pub.publish(imu)
         power = PowerStatus(bus_voltage=8.2, servo_current=[0.36, 0.35], power=8.2 * 0.71)
         power_pub.publish(power)
+        att_pub.publish(AttitudeEstimate(roll=0.0, pitch=math.radians(-20.0), yaw=math.radians(90.0)))
+        ctl_pub.publish(ControllerStatus(armed=True, pitch_reference=math.radians(-34.0),
+                                         pitch_feedback=math.radians(-30.0)))
+        mod_pub.publish(Modulation(channel=Modulation.CHANNEL_OFFSET, delta_s=math.radians(3.0)))
 
     link = LinkStatus(connected=True, port='pty:///dev/pts/9', frames_rx=1234, crc_errors=3,
                       rx_frame_rate=321.0)
@@ -201,7 +209,10 @@ def test_advertises_graph_topics_and_relays_messages(ros_graph):
     # the terminal status line (not a terminal here: plain printed lines) shows link rate and errors
     def status_shown():
         out = g.output(proc)
-        return 'link up' in out and '321 fr/s err 3' in out and '5.82 W' in out
+        return all(text in out for text in (
+            'link up   321 fr/s err 3 (crc 3', 'att r/p/y   +0.0  -20.0  +90.0 deg',
+            'pitch ref/slow  -34.0  -30.0 deg', 'mod offset d_s   +3.0',
+            'power  5.82 W (8.2 V, L 0.36 R 0.35 A)'))
 
     assert g.spin_until(status_shown, 10.0), g.output(proc)[-2000:]
     assert g.stop(proc) == 0, g.output(proc)[-2000:]
@@ -212,3 +223,27 @@ def test_bad_port_is_refused_at_start(ros_graph):
     assert proc.wait(timeout=20) == 2
     out = ros_graph.output(proc)
     assert "'port'" in out and '70000' in out and '65535' in out, out
+
+
+def test_in_process_on_any_free_port(ros_context):
+    """Composed use (as `airpulse sim --composed` builds it): context= and parameter overrides;
+    port 0 takes any free port, and the status line shows every field, empty before data."""
+    from rclpy.parameter import Parameter
+
+    from airpulse_bringup.ground_station_node import GroundStationNode
+
+    node = GroundStationNode(context=ros_context.context,
+                             parameter_overrides=[Parameter('port', value=0),
+                                                  Parameter('status_line', value=False)])
+    try:
+        assert 0 < node.port < 65536
+        with socket.socket() as s:   # the server listens on loopback at that port
+            s.settimeout(2.0)
+            s.connect(('127.0.0.1', node.port))
+        text = node.status_text().plain
+        labels = ('link --', 'att r/p/y --', 'pitch ref/slow --', 'mod --', 'power --', f'ws :{node.port}')
+        for label in labels:
+            assert label in text, text
+    finally:
+        node.close()
+        node.destroy_node()

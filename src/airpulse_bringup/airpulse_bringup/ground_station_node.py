@@ -167,8 +167,8 @@ def _deg(x: float) -> str:
 class GroundStationNode(Node):
     """Foxglove WebSocket relay of the graph's topics plus a terminal status line."""
 
-    def __init__(self):
-        super().__init__('ground_station')
+    def __init__(self, **kwargs):
+        super().__init__('ground_station', **kwargs)   # kwargs: context=, parameter_overrides= (composed)
         self.p = declare_parameters(self, PARAMS)
         self._include = re.compile(self.p['include_regex'])
         self._exclude = re.compile(self.p['exclude_regex']) if self.p['exclude_regex'] else None
