@@ -1,0 +1,430 @@
+"""``sim_board``: the simulated AirPulse board as a ROS 2 node.
+
+A thin layer over :class:`airpulse_bridge.sim_firmware.SimFirmware` (the
+board's firmware behaviours, the physics plant of :mod:`airpulse_bridge.plant`
+and the sensors of :mod:`airpulse_bridge.sim_sensors`). It serves the board
+link protocol (docs/protocol.md) exactly as the ESP32 does, so the host's
+``board_bridge`` connects to it with its ``port`` URL and nothing downstream
+knows the difference (architecture note, "The graph").
+
+Transport (``listen``, read-only)
+- ``tcp://127.0.0.1:5760`` (default): a TCP server bound to loopback only
+  (``127.0.0.1`` / ``localhost``; any other host is refused); one host at a
+  time, a new connection replaces the old one. The bridge uses
+  ``port: tcp://127.0.0.1:5760``.
+- ``pty``: a pseudo-terminal pair (``os.openpty``, raw mode); the slave
+  device path is logged, written to ``pty_path_file`` if set, and linked
+  from ``pty_link`` if set (e.g. ``/tmp/airpulse_board``); the bridge opens
+  that path as a serial port.
+With no host connected the board keeps flying and its frames are dropped.
+
+Time
+- The simulation runs in its own thread in chunks of ``chunk_ms`` simulated
+  milliseconds, paced at ``real_time_factor`` x real time (1.0 default: real
+  time; > 1 faster, for tests using sim time). Board timestamps are the
+  simulated time since boot.
+- ``publish_clock`` true: publishes ``/clock`` (rosgraph_msgs/Clock) with
+  the simulated time (starting at ``clock_start_s``) every chunk, so a graph
+  with ``use_sim_time`` runs on the board's time; ``sim/ground_truth`` is
+  then stamped with that time, else with the node clock.
+
+Topics
+- out ``sim/ground_truth`` (airpulse_msgs/SimGroundTruth, SENSOR_QOS) at
+  ``ground_truth_rate_hz``: true attitude, body rates, CG position and
+  velocity, the wing angles after the servo dynamics, the external pitch
+  moment about the CG.
+- out ``/clock`` (rosgraph_msgs/Clock) when ``publish_clock``.
+
+Parameters: see :data:`PARAMS` (rates, watchdog timeouts, ELRS override,
+servo calibration = the inverse of the CPG's, initial state, seed).
+``rc_override`` can be changed at run time (``ros2 param set``) to simulate
+the ELRS pilot taking over.
+"""
+
+from __future__ import annotations
+
+import errno
+import math
+import os
+import select
+import socket
+import sys
+import threading
+import time
+import tty
+from pathlib import Path
+from urllib.parse import urlparse
+
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from airpulse_bridge.plant import PlantParams, ServoCalibration
+from airpulse_bridge.sim_firmware import FirmwareConfig, SimFirmware
+from airpulse_msgs.msg import SimGroundTruth
+from airpulse_ros import SENSOR_QOS, ns_to_stamp, run_node
+from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
+
+DEFAULT_LISTEN = 'tcp://127.0.0.1:5760'
+LOOPBACK = ('127.0.0.1', 'localhost')
+DEG = math.pi / 180.0
+
+
+def parse_listen(url: str) -> tuple[str, tuple]:
+    """``('tcp', (host, port))`` or ``('pty', ())``; ValueError naming what is wrong."""
+    url = str(url).strip()
+    if url == 'pty' or url == 'pty://':
+        return 'pty', ()
+    u = urlparse(url)
+    if u.scheme != 'tcp':
+        raise ValueError(f'listen {url!r}: expected tcp://127.0.0.1:PORT or pty')
+    if u.hostname not in LOOPBACK:
+        raise ValueError(f'listen {url!r}: the simulated board binds loopback only (127.0.0.1)')
+    try:
+        port = u.port
+    except ValueError as exc:
+        raise ValueError(f'listen {url!r}: bad port') from exc
+    if port is None:
+        raise ValueError(f'listen {url!r}: a port is required, e.g. tcp://127.0.0.1:5760')
+    return 'tcp', ('127.0.0.1', port)
+
+
+def _listen_problem(value) -> str | None:
+    try:
+        parse_listen(value)
+    except ValueError as exc:
+        return f'tcp://127.0.0.1:PORT or pty ({exc})'
+    return None
+
+
+_LEFT = ServoCalibration().neutral_us[0], ServoCalibration().us_per_rad, ServoCalibration().direction[0]
+_RIGHT = ServoCalibration().neutral_us[1], ServoCalibration().us_per_rad, ServoCalibration().direction[1]
+
+
+def _servo_params(side: str, neutral: float, us_per_rad: float, direction: int) -> list[Param]:
+    return [
+        Param(f'servo_{side}.neutral_us', neutral, f'{side} servo: pulse at stroke angle 0 [us] '
+              '(the inverse of the CPG calibration)', low=500.0, high=2500.0, read_only=True),
+        Param(f'servo_{side}.us_per_rad', us_per_rad, f'{side} servo: pulse change per rad of stroke [us]',
+              low=100.0, high=5000.0, read_only=True),
+        Param(f'servo_{side}.direction', direction, f'{side} servo: +1 if a longer pulse moves the wing up',
+              choices=(1, -1), read_only=True),
+    ]
+
+
+PARAMS = [
+    Param('listen', DEFAULT_LISTEN, 'link to serve: tcp://127.0.0.1:PORT (loopback only) or pty',
+          read_only=True, validate=_listen_problem),
+    Param('pty_link', '', 'listen=pty: create this symlink to the pty slave device (empty: none)',
+          read_only=True),
+    Param('pty_path_file', '', 'listen=pty: write the pty slave device path into this file (empty: none)',
+          read_only=True),
+    Param('imu_rate_hz', 100.0, 'IMU sample rate [Hz]', low=100.0, high=1000.0, read_only=True),
+    Param('mag_rate_hz', 50.0, 'magnetometer rate [Hz]', low=10.0, high=400.0, read_only=True),
+    Param('baro_rate_hz', 50.0, 'barometer rate [Hz]', low=10.0, high=200.0, read_only=True),
+    Param('power_rate_hz', 20.0, 'servo power (INA219) rate [Hz]', low=10.0, high=100.0, read_only=True),
+    Param('rc_rate_hz', 20.0, 'ELRS RC frame rate [Hz]', low=10.0, high=50.0, read_only=True),
+    Param('heartbeat_rate_hz', 5.0, 'board HEARTBEAT rate [Hz]', low=2.0, high=10.0, read_only=True),
+    Param('servo_timeout', 0.1, 'servo watchdog: armed, no SERVO_CMD for this long -> wings neutral [s]',
+          low=0.02, high=1.0, read_only=True),
+    Param('host_timeout', 0.5, 'servo watchdog: armed, no host HEARTBEAT for this long -> wings neutral [s]',
+          low=0.1, high=5.0, read_only=True),
+    Param('rc_override', False, 'simulate the ELRS pilot taking over (SERVO_CMD ignored); settable live'),
+    Param('real_time_factor', 1.0, 'simulated seconds per wall-clock second', low=0.1, high=50.0,
+          read_only=True),
+    Param('publish_clock', False, 'publish /clock with the simulated time (for use_sim_time graphs)',
+          read_only=True),
+    Param('clock_start_s', 0.0, 'publish_clock: simulated time at boot [s]', low=0.0, high=4.0e9,
+          read_only=True),
+    Param('chunk_ms', 5.0, 'simulation chunk between link I/O [simulated ms]', low=1.0, high=20.0,
+          read_only=True),
+    Param('ground_truth_rate_hz', 100.0, 'sim/ground_truth rate [Hz]', low=1.0, high=1000.0, read_only=True),
+    Param('plant_dt', 0.002, 'plant integration step [s] (capped at the IMU period)', low=0.0002,
+          high=0.005, read_only=True),
+    Param('initial_altitude', 2.0, 'start altitude of the CG above the ground [m]', low=0.0, high=1000.0,
+          read_only=True),
+    Param('initial_pitch_deg', -20.0, 'start pitch [deg], REP 103 (negative = nose up)', low=-80.0,
+          high=80.0, read_only=True),
+    Param('initial_yaw_deg', 0.0, 'start heading [deg], ENU', low=-180.0, high=180.0, read_only=True),
+    Param('seed', 0, 'random seed of the sensor noise and biases', low=0, high=2**31 - 1, read_only=True),
+    *_servo_params('left', *_LEFT),
+    *_servo_params('right', *_RIGHT),
+]
+
+
+class _TcpServer:
+    """Loopback TCP server, one client at a time, non-blocking."""
+
+    def __init__(self, host: str, port: int, log):
+        self.log = log
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind((host, port))
+        self.sock.listen(1)
+        self.sock.setblocking(False)
+        self.client: socket.socket | None = None
+        self.description = f'tcp://{host}:{self.sock.getsockname()[1]}'
+
+    def poll(self) -> bytes:
+        try:
+            conn, addr = self.sock.accept()
+        except (BlockingIOError, InterruptedError):
+            pass
+        else:
+            if self.client is not None:
+                self.log(f'new host {addr[0]}:{addr[1]} replaces the previous one')
+                self._drop()
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.client = conn
+            self.log(f'host connected from {addr[0]}:{addr[1]}')
+        if self.client is None:
+            return b''
+        chunks = []
+        while True:
+            try:
+                data = self.client.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self._drop()
+                break
+            if not data:
+                self.log('host disconnected')
+                self._drop()
+                break
+            chunks.append(data)
+        return b''.join(chunks)
+
+    def send(self, data: bytes) -> None:
+        if self.client is None or not data:
+            return
+        try:
+            self._send_nb(data)
+        except OSError:
+            self.log('host link lost')
+            self._drop()
+
+    def _send_nb(self, data: bytes) -> None:
+        view = memoryview(data)
+        deadline = time.monotonic() + 0.05
+        while view:
+            try:
+                n = self.client.send(view)
+                view = view[n:]
+            except (BlockingIOError, InterruptedError):
+                if time.monotonic() > deadline:   # the host does not read: drop the rest
+                    return
+                select.select([], [self.client], [], 0.005)
+
+    def _drop(self) -> None:
+        if self.client is not None:
+            try:
+                self.client.close()
+            except OSError:
+                pass
+        self.client = None
+
+    def close(self) -> None:
+        self._drop()
+        self.sock.close()
+
+
+class _PtyServer:
+    """A raw pty pair; the board side is the master, the host opens the slave."""
+
+    def __init__(self, log, link: str = '', path_file: str = ''):
+        self.log = log
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self.slave)
+        self.link = link
+        self.description = self.path
+        if link:
+            lp = Path(link)
+            if lp.is_symlink() or lp.exists():
+                lp.unlink()
+            lp.symlink_to(self.path)
+            self.description = f'{link} -> {self.path}'
+        if path_file:
+            Path(path_file).write_text(self.path + '\n')
+
+    def poll(self) -> bytes:
+        chunks = []
+        while True:
+            try:
+                data = os.read(self.master, 65536)
+            except BlockingIOError:
+                break
+            except OSError as exc:
+                if exc.errno in (errno.EIO, errno.EAGAIN):
+                    break
+                raise
+            if not data:
+                break
+            chunks.append(data)
+        return b''.join(chunks)
+
+    def send(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            try:
+                n = os.write(self.master, view)
+                view = view[n:]
+            except BlockingIOError:
+                return          # nobody reads the slave: the rest is dropped
+            except OSError:
+                return
+
+    def close(self) -> None:
+        if self.link:
+            try:
+                if Path(self.link).is_symlink():
+                    Path(self.link).unlink()
+            except OSError:
+                pass
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class SimBoardNode(Node):
+    """The simulated board node: firmware + plant in a thread, link server, ground truth."""
+
+    def __init__(self, **kwargs):
+        super().__init__('sim_board', **kwargs)
+        p = declare_parameters(self, PARAMS)
+        self.params = p
+        kind, addr = parse_listen(p['listen'])
+        cal = ServoCalibration(
+            neutral_us=(float(p['servo_left.neutral_us']), float(p['servo_right.neutral_us'])),
+            us_per_rad=float(p['servo_left.us_per_rad']),
+            direction=(int(p['servo_left.direction']), int(p['servo_right.direction'])))
+        if abs(float(p['servo_left.us_per_rad']) - float(p['servo_right.us_per_rad'])) > 1e-9:
+            raise ParameterRangeError(self.get_name(), 'servo_right.us_per_rad', p['servo_right.us_per_rad'],
+                                      f"equal to servo_left.us_per_rad ({p['servo_left.us_per_rad']})")
+        config = FirmwareConfig(
+            imu_rate_hz=p['imu_rate_hz'], mag_rate_hz=p['mag_rate_hz'], baro_rate_hz=p['baro_rate_hz'],
+            power_rate_hz=p['power_rate_hz'], rc_rate_hz=p['rc_rate_hz'],
+            heartbeat_rate_hz=p['heartbeat_rate_hz'], servo_timeout=p['servo_timeout'],
+            host_timeout=p['host_timeout'], rc_override=bool(p['rc_override']), seed=int(p['seed']))
+        plant_params = PlantParams(dt=float(p['plant_dt']), servo_calibration=cal)
+        self.fw = SimFirmware(config=config, plant_params=plant_params)
+        self.fw.plant.reset(pitch=p['initial_pitch_deg'] * DEG, yaw=p['initial_yaw_deg'] * DEG,
+                            position=(0.0, 0.0, float(p['initial_altitude'])))
+        self.fw.t0 = self.fw.plant.t
+        self.fw.plant.set_servo_pulses(*self.fw.pulses)
+        self._rc_override = bool(p['rc_override'])
+        self._lock = threading.Lock()
+
+        if kind == 'tcp':
+            try:
+                self.link = _TcpServer(addr[0], addr[1], self._log_info)
+            except OSError as exc:
+                raise ParameterRangeError(self.get_name(), 'listen', p['listen'],
+                                          f'a free loopback port ({exc.strerror})') from exc
+        else:
+            self.link = _PtyServer(self._log_info, p['pty_link'], p['pty_path_file'])
+
+        self.pub_truth = self.create_publisher(SimGroundTruth, 'sim/ground_truth', SENSOR_QOS)
+        self.pub_clock = self.create_publisher(Clock, '/clock', 10) if p['publish_clock'] else None
+        self.add_post_set_parameters_callback(self._on_params)
+        self.get_logger().info(
+            f'simulated board serving {self.link.description} (protocol v1), IMU {p["imu_rate_hz"]:g} Hz, '
+            f'real-time factor {p["real_time_factor"]:g}, plant step {self.fw.plant.p.dt * 1e3:g} ms'
+            + (', publishing /clock' if self.pub_clock else ''))
+        if kind == 'pty':
+            self.get_logger().info(f'pty slave device: {self.link.path}')
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='sim_board', daemon=True)
+        self._thread.start()
+
+    def _log_info(self, text: str) -> None:
+        self.get_logger().info(text)
+
+    def _on_params(self, params) -> None:
+        for prm in params:
+            if prm.name == 'rc_override':
+                with self._lock:
+                    self._rc_override = bool(prm.value)
+
+    # -- simulation thread -------------------------------------------------------
+
+    def _run(self) -> None:
+        p = self.params
+        fw = self.fw
+        chunk = float(p['chunk_ms']) * 1e-3
+        rtf = float(p['real_time_factor'])
+        gt_period = 1.0 / float(p['ground_truth_rate_hz'])
+        next_gt = 0.0
+        clock0 = float(p['clock_start_s'])
+        wall0 = time.monotonic()
+        sim0 = fw.time
+        try:
+            while not self._stop.is_set():
+                data = self.link.poll()
+                if data:
+                    fw.receive(data)
+                with self._lock:
+                    rc = self._rc_override
+                if rc != fw.rc_override:
+                    fw.set_rc_override(rc)
+                out = fw.advance(chunk)
+                self.link.send(out)
+                now = fw.time
+                if self.pub_clock is not None:
+                    ns = int(round((clock0 + now) * 1e9))
+                    self.pub_clock.publish(Clock(clock=ns_to_stamp(ns)))
+                if now >= next_gt - 1e-9:
+                    next_gt = now + gt_period if now - next_gt > gt_period else next_gt + gt_period
+                    self._publish_truth(now, clock0)
+                # pacing: simulated time runs at rtf x wall time
+                lag = (now - sim0) / rtf - (time.monotonic() - wall0)
+                if lag > 0:
+                    self._stop.wait(lag)
+                elif lag < -1.0:        # far behind (loaded machine): do not try to catch up
+                    wall0 = time.monotonic()
+                    sim0 = now
+        except Exception as exc:  # report, never hang silently
+            self.get_logger().error(f'simulation thread stopped: {exc!r}')
+            raise
+
+    def _publish_truth(self, now: float, clock0: float) -> None:
+        s = self.fw.plant.state()
+        m = SimGroundTruth()
+        if self.pub_clock is not None:
+            m.header.stamp = ns_to_stamp(int(round((clock0 + now) * 1e9)))
+        else:
+            m.header.stamp = self.get_clock().now().to_msg()
+        m.header.frame_id = 'world'
+        w, x, y, z = s.quaternion
+        m.orientation.w, m.orientation.x, m.orientation.y, m.orientation.z = w, x, y, z
+        m.roll, m.pitch, m.yaw = s.euler
+        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = s.omega
+        m.position.x, m.position.y, m.position.z = s.position
+        m.velocity.x, m.velocity.y, m.velocity.z = s.velocity
+        m.wing_angle = [float(s.wing_angle[0]), float(s.wing_angle[1])]
+        m.pitch_moment = float(s.pitch_moment)
+        values = (w, x, y, z, *s.euler, *s.omega, *s.position, *s.velocity, *s.wing_angle, s.pitch_moment)
+        if all(math.isfinite(v) for v in values):
+            self.pub_truth.publish(m)
+
+    def close(self) -> None:
+        """Stop the simulation thread and the link (run_node calls this on shutdown)."""
+        stop = getattr(self, '_stop', None)
+        if stop is not None:
+            stop.set()
+            self._thread.join(timeout=2.0)
+        link = getattr(self, 'link', None)
+        if link is not None:
+            link.close()
+
+
+def main(args=None):
+    return run_node(SimBoardNode, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,178 @@
+"""``sim_board`` as its own process, spoken to through the protocol codec like the host.
+
+Real rclpy and DDS on an isolated domain (conftest ``ros_graph``); the board
+link over loopback TCP and over a pty.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+import tty
+
+import pytest
+
+from airpulse_bridge import protocol as proto
+from airpulse_msgs.msg import SimGroundTruth
+from airpulse_ros import SENSOR_QOS, stamp_to_ns
+
+NEUTRAL = (1400, 1600)     # the default calibration (inverse of the CPG's)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+class HostLink:
+    """The host side in the test: heartbeats at 5 Hz, SERVO_CMD at 100 Hz, decoding the board."""
+
+    def __init__(self, send, recv):
+        self._send, self._recv = send, recv
+        self.enc = proto.Encoder()
+        self.dec = proto.Decoder()
+        self.msgs: list = []
+        self.servo_on = True
+        self.armed = True
+        self.seq = 0
+        self._next_hb = 0.0
+        self._next_cmd = 0.0
+        self.last_cmd_wall = None
+        self.board_time_at_last_cmd = None      # newest IMU stamp when the last command left
+
+    def pump(self) -> None:
+        now = time.monotonic()
+        if now >= self._next_hb:
+            self._next_hb = now + 0.2
+            self._send(self.enc.encode(proto.Heartbeat(sender=proto.SENDER_HOST, armed=self.armed)))
+        if self.servo_on and now >= self._next_cmd:
+            self._next_cmd = now + 0.01
+            y = -0.785 * math.sin(2 * math.pi * 3.25 * now)
+            self.seq += 1
+            pulses = (int(NEUTRAL[0] + 896 * y), int(NEUTRAL[1] - 896 * y))
+            self._send(self.enc.encode(proto.ServoCmd(sequence=self.seq, armed=self.armed, pulse_us=pulses)))
+            self.last_cmd_wall = now
+            imu = self.of(proto.Imu)
+            self.board_time_at_last_cmd = imu[-1].timestamp_us if imu else None
+        data = self._recv()
+        if data:
+            self.msgs += self.dec.feed(data)
+
+    def of(self, cls):
+        return [m for m in self.msgs if isinstance(m, cls)]
+
+
+def _tcp_host(port: int, deadline: float) -> tuple[HostLink, socket.socket]:
+    while True:
+        try:
+            sock = socket.create_connection(('127.0.0.1', port), timeout=1.0)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)      # the process is still starting: poll its listening socket
+    sock.setblocking(False)
+
+    def recv():
+        try:
+            return sock.recv(65536)
+        except BlockingIOError:
+            return b''
+    return HostLink(sock.sendall, recv), sock
+
+
+def _rate(msgs, window_us=1_000_000):
+    """Frames per board-second over the last ``window_us`` of board time."""
+    stamps = [m.timestamp_us for m in msgs]
+    end = stamps[-1]
+    return sum(1 for s in stamps if end - window_us < s <= end) * 1e6 / window_us
+
+
+def test_tcp_streams_rates_arming_ground_truth_and_watchdog(ros_graph):
+    g = ros_graph
+    port = free_port()
+    truth = g.collect('sim/ground_truth', SimGroundTruth, SENSOR_QOS)
+    proc = g.start('sim_board', '-p', f'listen:=tcp://127.0.0.1:{port}', '-p', 'imu_rate_hz:=200.0')
+    host, sock = _tcp_host(port, time.monotonic() + 20.0)
+    try:
+        assert g.spin_until(lambda: (host.pump(), len(host.of(proto.Imu)) > 450)[1], 15.0), g.output(proc)
+        assert _rate(host.of(proto.Imu)) == pytest.approx(200, abs=3)
+        assert _rate(host.of(proto.Mag)) == pytest.approx(50, abs=2)
+        assert _rate(host.of(proto.Baro)) == pytest.approx(50, abs=2)
+        assert _rate(host.of(proto.Power)) == pytest.approx(20, abs=2)
+        hb = [m for m in host.of(proto.Heartbeat) if m.sender == proto.SENDER_BOARD]
+        assert len(hb) >= 8 and hb[-1].armed and not hb[-1].watchdog_tripped
+        assert host.dec.stats.rejected == 0
+        assert g.spin_until(lambda: (host.pump(), len(truth) > 50)[1], 10.0)
+        assert max(abs(m.wing_angle[0]) for m in truth[-30:]) > 0.4      # flapping as commanded
+        # the host stops commanding the servos (heartbeats go on): the watchdog parks the wings
+        host.servo_on = False
+        last_board_t = host.board_time_at_last_cmd
+
+        def tripped():
+            host.pump()
+            return any(t.level == proto.LEVEL_WARN and 'watchdog' in t.text for t in host.of(proto.Text))
+        assert g.spin_until(tripped, 5.0)
+        trip = next(t for t in host.of(proto.Text) if t.level == proto.LEVEL_WARN and 'watchdog' in t.text)
+        assert 'parked' in trip.text
+        assert (trip.timestamp_us - last_board_t) * 1e-6 <= 0.1 + 0.03
+        n = len(truth)
+        assert g.spin_until(lambda: (host.pump(), len(truth) > n + 30)[1], 5.0)
+        assert all(abs(m.wing_angle[0]) < 0.05 and abs(m.wing_angle[1]) < 0.05 for m in truth[-10:])
+        assert g.spin_until(lambda: (host.pump(), host.of(proto.Heartbeat)[-1].watchdog_tripped)[1], 2.0)
+        assert not host.of(proto.Heartbeat)[-1].armed
+    finally:
+        sock.close()
+    assert g.stop(proc) in (0, -2), g.output(proc)
+
+
+def test_pty_link_sim_clock_and_elrs_override(ros_graph, tmp_path):
+    from rosgraph_msgs.msg import Clock
+
+    g = ros_graph
+    link = tmp_path / 'board'
+    clock = g.collect('/clock', Clock)
+    proc = g.start('sim_board', '-p', 'listen:=pty', '-p', f'pty_link:={link}', '-p', 'publish_clock:=true',
+                   '-p', 'real_time_factor:=4.0', '-p', 'rc_override:=true')
+    assert g.spin_until(link.is_symlink, 15.0), g.output(proc)
+    fd = os.open(str(link), os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    tty.setraw(fd)
+
+    def recv():
+        try:
+            return os.read(fd, 65536)
+        except BlockingIOError:
+            return b''
+    host = HostLink(lambda b: os.write(fd, b), recv)
+    try:
+        assert g.spin_until(lambda: (host.pump(), len(host.of(proto.Imu)) > 300 and len(clock) > 50)[1],
+                            15.0), g.output(proc)
+        imu = host.of(proto.Imu)
+        board_span = (imu[-1].timestamp_us - imu[0].timestamp_us) * 1e-6
+        assert board_span > 2.0                      # faster than real time...
+        ticks = [stamp_to_ns(c.clock) for c in clock]
+        assert all(b >= a for a, b in zip(ticks, ticks[1:], strict=False))
+        t0, c0 = time.monotonic(), ticks[-1]
+        g.spin_until(lambda: (host.pump(), False)[1], 1.0)
+        sim_per_wall = (stamp_to_ns(clock[-1].clock) - c0) * 1e-9 / (time.monotonic() - t0)
+        assert 2.0 < sim_per_wall < 5.0              # ...at about the requested factor 4
+        hb = [m for m in host.of(proto.Heartbeat) if m.sender == proto.SENDER_BOARD][-1]
+        assert hb.rc_override and not hb.armed       # the pilot has control: SERVO_CMD ignored
+        assert host.of(proto.Rc)[-1].override_active
+    finally:
+        os.close(fd)
+    g.stop(proc)
+    assert not link.exists()                         # the symlink is removed on shutdown
+
+
+def test_bad_parameters_stop_the_node_naming_them(ros_graph):
+    g = ros_graph
+    bad = g.start('sim_board', '-p', 'imu_rate_hz:=5000.0')
+    assert bad.wait(timeout=20) == 2
+    assert 'imu_rate_hz' in g.output(bad) and '1000' in g.output(bad)
+    remote = g.start('sim_board', '-p', 'listen:=tcp://0.0.0.0:5760')
+    assert remote.wait(timeout=20) == 2
+    assert 'loopback' in g.output(remote)
