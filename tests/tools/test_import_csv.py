@@ -154,3 +154,30 @@ def test_refuses_an_existing_bag(log_path, imported, capsys):
     assert import_csv.main([str(log_path), str(imported)]) == 2
     assert 'already exists' in capsys.readouterr().err
     assert read_all(imported)   # untouched and still readable
+
+
+def test_yaw_trial(log_path, tmp_path):
+    """A yaw trial (Roll_offset, the differential command, non-zero): Target_roll is the yaw
+    reference, tracked; Roll_offset becomes delta_d with delta_L/R = delta_s -/+ delta_d."""
+    with open(log_path, newline='') as fh:
+        rows = list(csv.reader(fh))
+    header = rows[0]
+    col = header.index('Roll_offset_y')
+    for r in rows[1:]:
+        if r[col].strip():
+            r[col] = '5.'
+    yaw_log = tmp_path / 'yaw.csv'
+    with open(yaw_log, 'w', newline='') as fh:
+        csv.writer(fh).writerows(rows)
+    bag = tmp_path / 'yaw_bag'
+    assert import_csv.main([str(yaw_log), str(bag)]) == 0
+    msgs = read_all(bag)
+    ref = header.index('Target_roll_y')
+    ctrl = [r for r in rows[2:] if r[ref].strip()]
+    sp = msgs['/attitude/setpoint'][900][1]
+    assert sp.track_yaw is True
+    assert sp.yaw == pytest.approx(math.radians(float(ctrl[900][ref])))
+    mod = msgs['/legacy/modulation'][900][1]
+    assert mod.delta_d == pytest.approx(math.radians(5.0))
+    assert mod.delta_left == pytest.approx(mod.delta_s - mod.delta_d)
+    assert mod.delta_right == pytest.approx(mod.delta_s + mod.delta_d)

@@ -93,6 +93,7 @@ AMP_DEG = 20.0       # raw-pitch wingbeat amplitude
 BIAS_DEG = 1.5       # slow pitch - reference, once settled
 ARM, DISARM, STEP, END = 1.0, 11.0, 6.0, 12.0   # [s]
 I_LEFT, I_RIGHT = 0.35, 0.37
+YAW_REF, YAW_ERR_DEG = 3.13, 2.0   # across +-pi: the yaw error must be wrapped
 
 
 def make_sim_bag(path: Path) -> None:
@@ -122,14 +123,15 @@ def make_sim_bag(path: Path) -> None:
             slow = ref - lag + math.radians(BIAS_DEG)
             wing = math.sin(2 * math.pi * F_WB * t)
             pitch = slow + math.radians(AMP_DEG) * wing
-            att = AttitudeEstimate(pitch=pitch, pitch_slow=slow, roll=0.01, yaw=0.2 + 0.01 * t)
+            yaw = math.remainder(YAW_REF + math.radians(YAW_ERR_DEG), 2 * math.pi)   # wrapped: about -3.12
+            att = AttitudeEstimate(pitch=pitch, pitch_slow=slow, roll=0.01, yaw=yaw)
             att.header.stamp = stamp
             w.write_message('attitude', att, ns)
             st = ControllerStatus(armed=armed, pitch_reference=ref, pitch_feedback=slow,
-                                  pitch_error=ref - slow, channel=0)
+                                  pitch_error=ref - slow, channel=0, yaw_reference=YAW_REF)
             st.header.stamp = stamp
             w.write_message('control/status', st, ns)
-            sp = AttitudeSetpoint(pitch=ref)
+            sp = AttitudeSetpoint(pitch=ref, yaw=YAW_REF, track_yaw=True)
             sp.header.stamp = stamp
             w.write_message('attitude/setpoint', sp, ns)
             mod = Modulation(channel=0, armed=armed, delta_s=0.6 * (ref - slow))
@@ -190,6 +192,9 @@ def test_sim_flight_numbers_by_design(sim_report):
     assert summary['link_errors'] == 5
     assert summary['link']['crc_errors'] == 3 and summary['link']['dropped_sequence'] == 2
     assert summary['controller']['failsafe_count'] == 0
+    # yaw tracked: constant reference, settled from ARM + 2 s to DISARM
+    assert summary['yaw']['settled_samples'] == pytest.approx(800, abs=3)
+    assert summary['yaw']['rmse_deg'] == pytest.approx(YAW_ERR_DEG, abs=1e-6)
 
 
 def test_settled_mask_definition():
