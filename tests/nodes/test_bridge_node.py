@@ -319,6 +319,17 @@ def test_board_declared_lost_after_timeout(ros_context, tmp_path):
         assert node.link.is_open  # the port itself is still fine
         board.heartbeats = True
         assert ctx.spin_until(probe.connected, 2)
+        # covariances follow their parameters at run time
+        assert ctx.spin_until(lambda: node.imu_pub.get_subscription_count() >= 1, 10)
+        ok = node.set_parameters([Parameter('angular_velocity_stddev', value=0.01)])
+        assert ok[0].successful
+        refused = node.set_parameters([Parameter('angular_velocity_stddev', value=-1.0)])
+        assert not refused[0].successful
+        board.send(p.Imu(7, (0.0, 0.0, 9.75), (0.0, 0.0, 0.0), 20.0))
+        assert ctx.spin_until(lambda: len(probe.imu) == 1, 3)
+        assert probe.imu[0].angular_velocity_covariance[0] == pytest.approx(1e-4)
+        assert probe.imu[0].angular_velocity_covariance[1] == 0.0
+        assert probe.imu[0].linear_acceleration_covariance[0] == 0.0
     finally:
         node.close()
         board.close()

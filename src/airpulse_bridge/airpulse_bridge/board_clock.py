@@ -190,7 +190,8 @@ class BoardClock:
         elif r < bins[-1].r_min:
             bins[-1].board_ns = b
             bins[-1].r_min = r
-            self._fit()
+            # keep the slope until the bin closes; the line just moves under the new minimum
+            self._a = min(self._a, r - self._d * (b - self._b_ref))
 
         target = self._target(b)
         if self._applied is None or b - self._start_board_ns < self._warmup_ns:

@@ -128,6 +128,8 @@ class BoardBridge(Node):
         self._arm_request = False
         self._last_servo_mono: int | None = None
         self.clock_map = BoardClock()
+        self._imu_msg: Imu | None = None
+        self._imu_msg_params: tuple = ()
         self.invalid_logged = 0
 
         # latency instrumentation
@@ -221,17 +223,30 @@ class BoardBridge(Node):
                 self._log_text(m)
             # SERVO_CMD from the board side: not ours (e.g. loop:// echo); ignored
 
+    def _imu_template(self) -> Imu:
+        """The IMU message reused for every sample (publish serialises at once; link thread only)."""
+        msg = self._imu_msg
+        if msg is None or self._imu_msg_params != self._imu_params():
+            msg = Imu()
+            msg.header.frame_id = self.p['imu_frame_id']
+            msg.orientation_covariance[0] = -1.0
+            msg.linear_acceleration_covariance = _diag3(self.p['linear_acceleration_stddev'])
+            msg.angular_velocity_covariance = _diag3(self.p['angular_velocity_stddev'])
+            self._imu_msg, self._imu_msg_params = msg, self._imu_params()
+        return msg
+
+    def _imu_params(self) -> tuple:
+        p = self.p
+        return (p['imu_frame_id'], p['linear_acceleration_stddev'], p['angular_velocity_stddev'])
+
     def _publish_imu(self, m: proto.Imu, arrival: int, arrival_mono: int) -> None:
         stamp = self.clock_map.stamp(m.timestamp_us, arrival, proto.Imu.MSG_ID)
-        msg = Imu()
-        msg.header.stamp = ns_to_stamp(stamp)
-        msg.header.frame_id = self.p['imu_frame_id']
-        msg.orientation_covariance[0] = -1.0
-        a, g = m.accel, m.gyro
-        msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = a
-        msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = g
-        msg.linear_acceleration_covariance = _diag3(self.p['linear_acceleration_stddev'])
-        msg.angular_velocity_covariance = _diag3(self.p['angular_velocity_stddev'])
+        msg = self._imu_template()
+        t = msg.header.stamp
+        t.sec, t.nanosec = divmod(stamp, 1_000_000_000)
+        la, av = msg.linear_acceleration, msg.angular_velocity
+        la.x, la.y, la.z = m.accel
+        av.x, av.y, av.z = m.gyro
         with self._lock:
             arr = self._imu_arrivals
             arr[stamp] = arrival_mono
