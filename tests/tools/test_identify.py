@@ -137,20 +137,57 @@ def test_command_on_a_bag_writes_json_and_plot(tmp_path, capsys):
     assert 'control/status' in capsys.readouterr().err
 
 
+# The flapping interval of the shared log (servo pulses away from the parked 1400/1600 us):
+# 4.90..18.31 s after the first sample; before it the robot is not flying, after it the
+# log records the fall (pitch to +8 deg under a -15 deg reference).
+FLAPPING = (4.9, 18.3)
+
+
 @pytest.mark.skipif(not LOG.exists(), reason='shared flight log not available')
 def test_paper_flight_log_pitch_offset_trial2():
-    """Acceptance: Target_pitch -> LRS_pitch of the paper's trial over the tracking interval
-    [8, 18] s (after the launch transient under a constant reference, before the final
-    step and end-of-flight excursion) gives a stable model whose fit is comparable with
-    the paper's table (55.77 %, RMSE 3.398 deg)."""
-    data = ident.load_io(LOG, 'pitch', 'reference', start=8.0, end=18.0)
+    """Acceptance: Target_pitch -> LRS_pitch of the paper's trial over its flapping interval
+    gives a stable model whose fit is comparable with the paper's table (55.77 %, RMSE
+    3.398 deg); measured here: 3 poles / 2 zeros, 53.9 %, 3.56 deg."""
+    data = ident.load_io(LOG, 'pitch', 'reference', *FLAPPING)
     assert data.input_name == 'Target_pitch' and data.output_name == 'LRS_pitch'
-    assert len(data.t) == 1001 and data.dt == pytest.approx(0.01)
+    assert len(data.t) == 1341 and data.dt == pytest.approx(0.01)
     res = ident.identify(data.v, data.y, data.dt, max_delay=30)
     best = res.best
     assert best.model.stable
+    assert (best.model.n, best.model.m) == (3, 2)
     assert 50.0 < best.fit_pct < 62.0
     assert 3.0 < best.rmse < 4.2
-    # the dominant closed-loop pole, like the paper's -2.244 (and its lead zero -3.605)
-    slow = [p for p in best.model.poles if abs(p) < 10]
-    assert any(-3.0 < p.real < -1.2 and abs(p.imag) < 1e-6 for p in slow), best.model.poles
+    # over [8, 18] s (tracking only) the dominant closed-loop pole and lead zero are like the
+    # paper's -2.244 and -3.605
+    data = ident.load_io(LOG, 'pitch', 'reference', 8.0, 18.0)
+    best = ident.identify(data.v, data.y, data.dt, max_delay=30).best
+    assert best.model.stable and 50.0 < best.fit_pct < 62.0
+    slow_p = [p for p in best.model.poles if abs(p) < 10]
+    slow_z = [z for z in best.model.zeros if abs(z) < 10]
+    assert any(-3.0 < p.real < -1.2 and abs(p.imag) < 1e-6 for p in slow_p), best.model.poles
+    assert any(-4.5 < z.real < -2.0 and abs(z.imag) < 1e-6 for z in slow_z), best.model.zeros
+
+
+@pytest.mark.skipif(not LOG.exists(), reason='shared flight log not available')
+def test_imported_legacy_bag_gives_the_csv_result(tmp_path, capsys):
+    """Works on imported legacy logs: `airpulse import-csv` then `airpulse identify` on the bag
+    (attitude/setpoint -> legacy/attitude.pitch_slow; legacy/modulation.delta_s for G_u)."""
+    import_csv = pytest.importorskip('airpulse_bringup.import_csv')
+    bag = tmp_path / 'trial2'
+    assert import_csv.main([str(LOG), str(bag)]) == 0
+    capsys.readouterr()
+    data = ident.load_io(bag, 'pitch', 'reference', *FLAPPING)
+    assert data.output_name == 'legacy/attitude.pitch_slow'
+    csv_data = ident.load_io(LOG, 'pitch', 'reference', *FLAPPING)
+    # the importer stamps legacy/attitude with the Euler packet's receive time (LRS_pitch held
+    # from the controller packet), a few ms from the CSV's LRS_pitch_x: nearly the same series
+    assert np.allclose(data.v, csv_data.v, atol=1e-3)
+    assert np.sqrt(np.mean((data.y - csv_data.y) ** 2)) < 0.2
+    out = tmp_path / 'gu.json'
+    assert ident.main([str(bag), '--input', 'command', '--start', '4.9', '--end', '18.3',
+                       '--orders', '3/1', '--json', str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc['model'] == 'G_u' and doc['input_signal'] == 'legacy/modulation.delta_s'
+    ch = doc['chosen']
+    # stroke offset up -> nose-down pitch (paper Fig. 4F): positive static gain, deg/deg
+    assert ch['stable'] and ch['dc_gain'] > 0 and ch['fit_pct'] > 50

@@ -249,6 +249,27 @@ class OEModel:
     def delay_s(self) -> float:
         return self.delay * self.dt
 
+    def diagnostics(self) -> list[str]:
+        """Warnings a reader of the model should see: poles beyond the sampling band
+        (|p| > pi/dt: a static gain as far as the data can tell) and near pole-zero
+        cancellations (|p - z| < 10 % |p|: a mode the input hardly excites, so the fit
+        leans on the initial state)."""
+        out = []
+        nyq = math.pi / self.dt
+        fast = [p for p in self.poles if abs(p) > nyq]
+        if fast:
+            out.append(f'{len(fast)} pole(s) beyond the sampling band |p| > pi/dt = {nyq:.0f} rad/s '
+                       f'({_fmt_roots(np.array(fast))}): unresolved, acts as a direct gain')
+        for p in self.poles:
+            for z in self.zeros:
+                if abs(p) <= nyq and abs(p - z) < 0.1 * abs(p):
+                    if p.imag >= 0:
+                        out.append(f'near pole-zero cancellation p = {p:.4g}, z = {z:.4g}'
+                                   + (' (UNSTABLE mode: the fit relies on its free response)'
+                                      if p.real >= 0 else ''))
+                    break
+        return out
+
     def simulate(self, v: np.ndarray) -> np.ndarray:
         return simulate_oe(self.num, self.den, v, self.dt, self.delay, self.v0, self.y0, self.x0)
 
@@ -316,6 +337,7 @@ class Candidate:
             'dc_gain': m.dc_gain, 'v0': m.v0, 'y0': m.y0, 'x0_observable_canonical': m.x0.tolist(),
             'fit_pct': self.fit_pct, f'rmse_{units}': self.rmse, 'bic': self.bic,
             'soft_l1_cost': self.cost, 'n_params': self.n_params, 'converged': self.success,
+            'diagnostics': m.diagnostics(),
         }
 
 
@@ -886,6 +908,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f'  Fit {b.fit_pct:.2f} %, RMSE {b.rmse:.3f} {u}, '
           f'{"asymptotically stable (all poles Re < 0)" if b.model.stable else "NOT stable"}; '
           f'v0 {b.model.v0:.3g}, y0 {b.model.y0:.3g}')
+    for note in b.model.diagnostics():
+        print(f'  note: {note}')
     if args.json:
         doc = {
             'source': data.source, 'axis': args.axis, 'input': args.input, 'model': model_name,

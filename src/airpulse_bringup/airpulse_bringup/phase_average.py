@@ -202,15 +202,19 @@ def phase_average(t, x, cycle_starts, cycles: int | None = 40, n_points: int = 2
                          f'({len(starts)} cycle boundaries in [{t[0]:.3f}, {t[-1]:.3f}] s)')
     periods_all = np.diff(starts)
     median_period = float(np.median(periods_all))
-    good = np.nonzero(periods_all <= max_period_ratio * median_period)[0]
     # a cycle also needs signal samples across it (no gap longer than a tenth of a cycle)
     dt_max = np.diff(t)
-    usable = []
-    for k in good:
+    usable, excluded = [], []
+    for k in range(len(periods_all)):
+        if periods_all[k] > max_period_ratio * median_period:
+            excluded.append((int(k), 'long'))
+            continue
         a, b = np.searchsorted(t, [starts[k], starts[k + 1]])
         lo, hi = max(a - 1, 0), min(b + 1, len(t))
         if hi - lo >= 3 and np.max(dt_max[lo:hi - 1]) <= 0.1 * periods_all[k] + 1e-12:
             usable.append(k)
+        else:
+            excluded.append((int(k), 'gap'))
     usable = np.asarray(usable, int)
     n_total = len(usable)
     if n_total == 0:
@@ -241,7 +245,9 @@ def phase_average(t, x, cycle_starts, cycles: int | None = 40, n_points: int = 2
                         temporal_mean=float(np.mean(waveform)), phase_std=float(np.std(waveform)),
                         cycles=mat, used=used, n_total=n_total, periods=periods_all[used],
                         info={'cycles_requested': cycles, 'select': select, 'lowpass_hz': lowpass_hz,
-                              'n_points': n_points})
+                              'n_points': n_points, 'cycles_segmented': len(periods_all),
+                              'cycles_excluded_long': sum(1 for _, r in excluded if r == 'long'),
+                              'cycles_excluded_gap': sum(1 for _, r in excluded if r == 'gap')})
 
 
 # ----------------------------------------------------------------------------- bags
@@ -376,7 +382,8 @@ def main(argv: list[str] | None = None) -> int:
     label = f'{args.topic}.{args.field}' + (f' × {args.scale:g}' if args.scale != 1.0 else '')
     print(f'{args.bag}: {label}, wingbeats from {src}')
     print(f'  {res.n_used} of {res.n_total} complete cycles ({args.select}: #{s["first_cycle"]}..'
-          f'#{s["last_cycle"]}), f = {res.frequency:.4g} Hz'
+          f'#{s["last_cycle"]} of {s["cycles_segmented"]} segmented; excluded {s["cycles_excluded_long"]} '
+          f'too long, {s["cycles_excluded_gap"]} with signal gaps), f = {res.frequency:.4g} Hz'
           + (f', low-pass {args.lowpass:g} Hz' if args.lowpass else ''))
     print(f'  temporal mean {res.temporal_mean:.6g}, std over phase {res.phase_std:.6g}, '
           f'peak-to-peak {s["peak_to_peak"]:.6g} (max at tau {s["tau_of_max"]:.3f}, '
