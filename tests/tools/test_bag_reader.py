@@ -1,54 +1,19 @@
 """bag_reader: rosbag2-layout MCAP bags and single .mcap files, split files, field paths.
 
 Also holds ``write_test_bag``, the synthetic-bag helper of the other tools tests
-(written with ``mcap`` + ``mcap_ros2.writer.Writer`` directly, ros2msg schemas
-built from the installed .msg definitions).
+(written with ``mcap`` + ``mcap_ros2.writer.Writer`` directly from plain dicts, fast;
+ros2msg schemas from :func:`airpulse_bringup.msgdefs.definition_text`).
 """
 
 from __future__ import annotations
 
-import re
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from airpulse_bringup import bag_reader
-
-SHARE = Path(sys.executable).parent.parent / 'share'
-_BUILTIN = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16', 'int32',
-            'uint32', 'int64', 'uint64', 'string', 'wstring'}
-
-
-def msgdef(type_name: str) -> str:
-    """ros2msg schema text: the definition, then each dependency after 80 '=' and 'MSG: pkg/Type'."""
-    pkg, _, name = type_name.partition('/msg/') if '/msg/' in type_name else type_name.partition('/')
-    seen: list[str] = []
-
-    def deps(p: str, n: str) -> None:
-        text = (SHARE / p / 'msg' / f'{n}.msg').read_text()
-        for line in text.splitlines():
-            line = line.split('#', 1)[0].strip()
-            if not line:
-                continue
-            ftype = re.sub(r'\[.*\]', '', line.split()[0])
-            ftype = re.sub(r'<=\d+$', '', ftype)
-            if ftype in _BUILTIN or '=' in line.split()[1 if len(line.split()) > 1 else 0]:
-                continue
-            dp, dn = (ftype.split('/') if '/' in ftype else (p, ftype))
-            key = f'{dp}/msg/{dn}'
-            if key not in seen:
-                seen.append(key)
-                deps(dp, dn)
-
-    deps(pkg, name)
-    main = (SHARE / pkg / 'msg' / f'{name}.msg').read_text()
-    parts = [main]
-    for key in seen:
-        dp, _, dn = key.split('/')
-        parts.append('=' * 80 + f'\nMSG: {dp}/{dn}\n' + (SHARE / dp / 'msg' / f'{dn}.msg').read_text())
-    return '\n'.join(parts)
+from airpulse_bringup.msgdefs import definition_text as msgdef
 
 
 def write_test_bag(path: Path, topics: dict[str, tuple[str, list[tuple[int, dict]]]],
@@ -157,3 +122,23 @@ def test_truncated_split_file_reads_complete_part(tmp_path):
     t, slow = bag_reader.series(bag, 'attitude', 'pitch_slow')
     assert 5 < len(slow) < 40
     assert np.allclose(slow, np.arange(len(slow)))
+
+
+def test_reads_a_bag_written_by_bag_writer(tmp_path):
+    """Interoperability with the recorder's writer (rclpy messages, CDR, split files)."""
+    bag_mod = pytest.importorskip('airpulse_bringup.bag')
+    from airpulse_msgs.msg import CpgState
+
+    path = tmp_path / 'rec'
+    w = bag_mod.BagWriter(path)
+    w.add_topic('cpg/state', 'airpulse_msgs/msg/CpgState')
+    t0 = 1_700_000_000_000_000_000
+    for i in range(30):
+        m = CpgState()
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(t0 + i * 10_000_000, 1_000_000_000)
+        m.phase_left = 0.2 * i
+        w.write_message('cpg/state', m, t0 + i * 10_000_000)
+    w.close()
+    t, stamp_s, phase = bag_reader.series(path, 'cpg/state', 'header.stamp', 'phase_left')
+    assert np.allclose(phase, 0.2 * np.arange(30))
+    assert np.allclose(stamp_s - t, 0.0, atol=1e-6)

@@ -191,3 +191,23 @@ def test_imported_legacy_bag_gives_the_csv_result(tmp_path, capsys):
     ch = doc['chosen']
     # stroke offset up -> nose-down pitch (paper Fig. 4F): positive static gain, deg/deg
     assert ch['stable'] and ch['dc_gain'] > 0 and ch['fit_pct'] > 50
+
+
+def test_command_input_star_channel_is_dimensionless(tmp_path):
+    """G_u from control/modulation: on the STAR channel the command is A_s (no degrees)."""
+    num, den = _true_model()
+    a = np.repeat(np.random.default_rng(7).uniform(-0.3, 0.3, size=10), 100)
+    y = ident.simulate_oe(num, den, a, DT, delay=3, y0=-20.0) + 0.05 * np.random.default_rng(8).normal(
+        size=len(a))
+    t0 = 1_760_000_000_000_000_000
+    ts = [t0 + k * 10_000_000 for k in range(len(a))]
+    mod = [(t, {'header': {'stamp': stamp(t)}, 'channel': 1, 'armed': True, 'a_s': float(x), 'delta_s': 0.0})
+           for t, x in zip(ts, a, strict=True)]
+    att = [(t, {'header': {'stamp': stamp(t)}, 'pitch_slow': float(np.radians(x))})
+           for t, x in zip(ts, y, strict=True)]
+    bag = write_test_bag(tmp_path / 'star', {'control/modulation': ('airpulse_msgs/msg/Modulation', mod),
+                                             'attitude': ('airpulse_msgs/msg/AttitudeEstimate', att)})
+    data = ident.load_io(bag, 'pitch', 'command')
+    assert data.input_name == 'control/modulation.a_s' and data.units_in == '-'
+    assert np.allclose(data.v, a) and np.allclose(data.y, y, atol=1e-9)
+    assert any('STAR' in n for n in data.notes)

@@ -97,6 +97,21 @@ def test_servo_command_segmentation_matches_cpg():
     assert np.max(np.abs(res.waveform - profile(res.tau))) < 0.05
 
 
+def test_cycles_with_signal_gaps_or_pauses_are_excluded():
+    t, phase, x = _flight()
+    starts = pa.cycle_starts_from_phase(t, phase)
+    # drop 5 consecutive samples (50 ms, > a tenth of the ~0.3 s wingbeat) inside cycle 30
+    k = np.searchsorted(t, starts[30] + 0.1)
+    keep = np.ones(len(t), bool)
+    keep[k:k + 5] = False
+    res = pa.phase_average(t[keep], x[keep], starts, cycles=None)
+    assert res.n_total == N_CYCLES - 1 and 30 not in res.used
+    assert res.info['cycles_excluded_gap'] == 1
+    # a pause of the rhythm (a boundary missing: a double-length cycle) is excluded too
+    res = pa.phase_average(t, x, np.delete(starts, 41), cycles=None)
+    assert res.info['cycles_excluded_long'] == 1 and res.n_total == N_CYCLES - 2
+
+
 def test_errors_are_clear():
     t, phase, x = _flight()
     with pytest.raises(ValueError, match='complete wingbeat'):

@@ -778,14 +778,17 @@ def _load_bag(path, axis, input_kind, start, end):
     notes = []
     units_in = 'deg'
     star = False
-    if input_kind == 'command' and itopic == 'control/status':
+    if input_kind == 'command':
         from airpulse_bringup import bag_reader
 
         _, ch = bag_reader.series(path, itopic, 'channel')
-        star = bool(len(ch) and np.median(ch) == 1)
+        star = bool(len(ch) and np.median(ch) == 1)       # Modulation.CHANNEL_STAR
+        if star and itopic != 'control/status':
+            ifield = 'a_s' if axis == 'pitch' else 'a_d'
+            tv, v = bag_reader.series(path, itopic, ifield, time='header')
     if star:
         units_in = '-'
-        notes.append('STAR channel: command A is dimensionless, not converted')
+        notes.append(f'STAR channel: command {ifield} (A) is dimensionless, not converted')
     else:
         v = np.degrees(v)
     y = np.degrees(np.unwrap(y) if axis == 'yaw' else y)
