@@ -22,26 +22,30 @@ from airpulse_bridge.plant import (
     servo_step,
     star_phase_command,
 )
+from airpulse_bridge.sim_sensors import Imu
 
 DEG = math.pi / 180.0
 PAPER_ACC_MEAN_G, PAPER_ACC_STD_G, PAPER_ACC_PEAK_G = 1.594, 0.816, 5.475
 
 
 def fly_open_loop(duration=10.0, delta_s=0.0, a_s=0.0, delta_d=0.0, a_d=0.0, plant=None):
-    """Fly the nominal rhythm through the servo pulses at 100 Hz; record at 100 Hz."""
+    """Fly the nominal rhythm through the servo pulses at 100 Hz; record attitude and the IMU at 100 Hz."""
     plant = plant or Plant()
     zeta = NOMINAL_AMPLITUDE_RAD
     left = star_phase_command(zeta, delta_s - delta_d, a_s - a_d, NOMINAL_FREQUENCY_HZ)
     right = star_phase_command(zeta, delta_s + delta_d, a_s + a_d, NOMINAL_FREQUENCY_HZ)
     cal = plant.calibration
     per_cmd = int(round(0.01 / plant.p.dt))
+    imu = Imu(100.0, seed=1)
     rows = []
     for k in range(int(duration * 100)):
         t = k * 0.01
         plant.set_servo_pulses(cal.angle_to_pulse(left(t), 0), cal.angle_to_pulse(right(t), 1))
-        plant.step(per_cmd)
+        for _ in range(per_cmd):
+            plant.step()
+            imu.accumulate(plant.specific_force, plant.omega)
         s = plant.state()
-        rows.append((s.t, *s.euler, *s.specific_force))
+        rows.append((s.t, *s.euler, *imu.sample(plant.t).accel))
     return np.array(rows)
 
 

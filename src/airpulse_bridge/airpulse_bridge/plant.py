@@ -118,11 +118,17 @@ Translation and the IMU (Results "Demonstration of undulatory free flight")
     force includes the fuselage's reaction to the wings:
     f = F/m + omega' x rho + omega x (omega x rho) + 2 omega x rho' + rho''.
 
-Calibration result (``airpulse bench plant``): open loop at the nominal
-rhythm (3.25 Hz, zeta 45 deg, delta 0) pitch undulation ~71 deg peak to
-peak at the flapping frequency (paper: approaching 70 deg), trim ~-20 deg,
-|accelerometer| ~1.6 +- 0.9 g, peak ~4 g (paper flight 1.594 +- 0.816 g,
-peak 5.475 g; the shared flight log trial gives 1.41 +- 0.76 g).
+Calibration result (``airpulse bench plant``, 20 s open loop at the nominal
+rhythm 3.25 Hz, zeta 45 deg, delta 0; accelerometer through the IMU model at
+100 Hz), against the paper and the real flight ``pitch_offset_trial2.csv``:
+pitch undulation 74 deg peak to peak at 3.27 Hz (paper: approaching 70 deg;
+log 73 deg at 3.27 Hz), pitch std 25.0 deg (log 24.4), trim -20 deg (log
+mean -22.5); |accel| 2.0 +- 0.9 g, peak 4.3 g (paper 1.594 +- 0.816 g, peak
+5.475 g; log 1.41 +- 0.76 g); servo power 6.1 W (paper 5.87-6.04 W). Known
+difference: the mean forward specific force is -0.26 g (paper +0.32 g),
+mostly the Coriolis term -2 omega x c' of the CG moving in the body while
+the body pitches in phase with the wings; a Madgwick filter fed by this IMU
+therefore reads the pitch ~10 deg more nose-up than the truth.
 """
 
 from __future__ import annotations
