@@ -162,6 +162,21 @@ def test_pty_link_sim_clock_and_elrs_override(ros_graph, tmp_path):
         hb = [m for m in host.of(proto.Heartbeat) if m.sender == proto.SENDER_BOARD][-1]
         assert hb.rc_override and not hb.armed       # the pilot has control: SERVO_CMD ignored
         assert host.of(proto.Rc)[-1].override_active
+        # the pilot hands back at run time (ros2 param set sim_board rc_override false)
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+        cli = g.node.create_client(SetParameters, '/sim_board/set_parameters')
+        assert cli.wait_for_service(timeout_sec=10.0)
+        fut = cli.call_async(SetParameters.Request(parameters=[Parameter(
+            name='rc_override', value=ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=False))]))
+        assert g.spin_until(fut.done, 10.0) and fut.result().results[0].successful
+
+        def handed_back():
+            host.pump()
+            hbs = [m for m in host.of(proto.Heartbeat) if m.sender == proto.SENDER_BOARD]
+            return not hbs[-1].rc_override and hbs[-1].armed
+        assert g.spin_until(handed_back, 5.0)
+        assert not host.of(proto.Rc)[-1].override_active
     finally:
         os.close(fd)
     g.stop(proc)
