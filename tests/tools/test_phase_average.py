@@ -88,22 +88,25 @@ def test_lowpass_removes_out_of_band_noise_before_averaging():
 def test_servo_command_segmentation_matches_cpg():
     t, phase, x = _flight()
     zeta, delta = math.radians(45), math.radians(10)
-    servo = zeta * np.sin(phase) + delta
+    servo = delta - zeta * np.sin(phase)                   # up-positive, as airpulse_cpg writes it
     s_servo = pa.cycle_starts_from_servo(t, servo)
     s_cpg = pa.cycle_starts_from_phase(t, phase)
     assert len(s_servo) == len(s_cpg)
     assert np.max(np.abs(s_servo - s_cpg)) < 0.01                     # within a sample
     res = pa.phase_average(t, x, s_servo, cycles=40)
     assert np.max(np.abs(res.waveform - profile(res.tau))) < 0.05
+    # a command written zeta sin(omega) + delta: upward crossings
+    s_up = pa.cycle_starts_from_servo(t, zeta * np.sin(phase) + delta, direction='up')
+    assert np.max(np.abs(s_up - s_cpg)) < 0.01
 
 
 def test_cycles_with_signal_gaps_or_pauses_are_excluded():
     t, phase, x = _flight()
     starts = pa.cycle_starts_from_phase(t, phase)
-    # drop 5 consecutive samples (50 ms, > a tenth of the ~0.3 s wingbeat) inside cycle 30
-    k = np.searchsorted(t, starts[30] + 0.1)
+    # drop 10 consecutive samples (100 ms, > a quarter of the ~0.3 s wingbeat) inside cycle 30
+    k = np.searchsorted(t, starts[30] + 0.05)
     keep = np.ones(len(t), bool)
-    keep[k:k + 5] = False
+    keep[k:k + 10] = False
     res = pa.phase_average(t[keep], x[keep], starts, cycles=None)
     assert res.n_total == N_CYCLES - 1 and 30 not in res.used
     assert res.info['cycles_excluded_gap'] == 1
@@ -137,7 +140,7 @@ def _bag(tmp_path, with_cpg=True):
     else:
         topics['servo/command'] = ('airpulse_msgs/msg/ServoCommand',
                                    [(n, {'header': {'stamp': stamp(n)},
-                                         'angle': [0.7 * math.sin(p) + 0.1, -0.7 * math.sin(p)],
+                                         'angle': [0.1 - 0.7 * math.sin(p), 0.1 - 0.7 * math.sin(p)],
                                          'pulse_us': [1500, 1500]})
                                     for n, p in zip(ns, phase, strict=True)])
     return write_test_bag(tmp_path / ('cpg' if with_cpg else 'servo'), topics, splits=2)

@@ -12,9 +12,10 @@ signals were low-passed first with a 4th-order Butterworth filter (50 Hz).
 Here a wingbeat is segmented by the CPG phase (``cpg/state`` ``phase_left`` or
 ``phase_right``, unwrapped, ``omega = 0`` mid-downstroke: a cycle starts where
 ``omega`` crosses a multiple of 2 pi) or, when only the servo command was
-recorded, by the upward crossings of ``servo/command`` ``angle[i]`` through its
-running mean (``y = zeta sin(omega) + delta`` rises through ``delta`` at
-``omega = 0``, paper Eq. STAR). Within a cycle ``tau = (t - t_k) / (t_{k+1} - t_k)``.
+recorded, by the crossings of ``servo/command`` ``angle[i]`` through its running
+mean at ``omega = 0`` (paper Eq. STAR ``y = zeta sin(omega) + delta``; our stroke
+angles are up-positive, ``y = delta - zeta sin(omega)``, so mid-downstroke is the
+downward crossing of ``delta``). Within a cycle ``tau = (t - t_k) / (t_{k+1} - t_k)``.
 
 ROS-free library (:func:`phase_average`, :func:`cycle_starts_from_phase`,
 :func:`cycle_starts_from_servo`, :func:`lowpass`) and the command
@@ -135,10 +136,16 @@ def _dominant_period(t: np.ndarray, x: np.ndarray) -> float:
     return 1.0 / float(freqs[int(np.argmax(spec))])
 
 
-def cycle_starts_from_servo(t: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Wingbeat start times from a servo stroke command ``y = zeta sin(omega) + delta``:
-    the upward crossings of its running mean (one dominant period wide), i.e.
-    ``omega = 0``. Crossings closer than half a period (jitter) are merged."""
+def cycle_starts_from_servo(t: np.ndarray, angle: np.ndarray, direction: str = 'down') -> np.ndarray:
+    """Wingbeat start times from a servo stroke command: the crossings of its running
+    mean (one dominant period wide) in ``direction``. ``omega = 0`` is mid-downstroke,
+    and our stroke angles are up-positive (the CPG writes ``y = delta - zeta sin(omega)``,
+    airpulse_cpg.star), so by default the *downward* crossings mark ``omega = 0``, the
+    same cycle origin as :func:`cycle_starts_from_phase`; ``direction='up'`` for a
+    command written ``zeta sin(omega) + delta``. Crossings closer than half a period
+    (jitter) are merged."""
+    if direction not in ('down', 'up'):
+        raise ValueError(f"direction must be 'down' or 'up', not {direction!r}")
     t = np.asarray(t, float)
     y = np.asarray(angle, float)
     ok = np.isfinite(t) & np.isfinite(y)
@@ -151,7 +158,7 @@ def cycle_starts_from_servo(t: np.ndarray, angle: np.ndarray) -> np.ndarray:
     kernel = np.ones(win) / win
     pad = np.pad(y, (win // 2, win - 1 - win // 2), mode='edge')
     mean = np.convolve(pad, kernel, mode='valid')
-    times = _crossings(t, y - mean)
+    times = _crossings(t, (y - mean) if direction == 'up' else (mean - y))
     keep = [times[0]] if len(times) else []
     for tc in times[1:]:
         if tc - keep[-1] > 0.5 * period:
@@ -176,7 +183,7 @@ def lowpass(t: np.ndarray, x: np.ndarray, cutoff_hz: float, order: int = 4) -> n
 
 def phase_average(t, x, cycle_starts, cycles: int | None = 40, n_points: int = 200,
                   select: str = 'middle', lowpass_hz: float | None = None,
-                  max_period_ratio: float = 1.5) -> PhaseAverage:
+                  max_period_ratio: float = 1.5, max_gap_fraction: float = 0.25) -> PhaseAverage:
     """Phase-average the signal ``x(t)`` over wingbeats delimited by ``cycle_starts``.
 
     ``cycles``: how many complete cycles to use (None: all); ``select='middle'``
@@ -202,7 +209,7 @@ def phase_average(t, x, cycle_starts, cycles: int | None = 40, n_points: int = 2
                          f'({len(starts)} cycle boundaries in [{t[0]:.3f}, {t[-1]:.3f}] s)')
     periods_all = np.diff(starts)
     median_period = float(np.median(periods_all))
-    # a cycle also needs signal samples across it (no gap longer than a tenth of a cycle)
+    # a cycle also needs signal samples across it (no gap longer than max_gap_fraction of it)
     dt_max = np.diff(t)
     usable, excluded = [], []
     for k in range(len(periods_all)):
@@ -211,7 +218,7 @@ def phase_average(t, x, cycle_starts, cycles: int | None = 40, n_points: int = 2
             continue
         a, b = np.searchsorted(t, [starts[k], starts[k + 1]])
         lo, hi = max(a - 1, 0), min(b + 1, len(t))
-        if hi - lo >= 3 and np.max(dt_max[lo:hi - 1]) <= 0.1 * periods_all[k] + 1e-12:
+        if hi - lo >= 3 and np.max(dt_max[lo:hi - 1]) <= max_gap_fraction * periods_all[k] + 1e-12:
             usable.append(k)
         else:
             excluded.append((int(k), 'gap'))
@@ -245,7 +252,8 @@ def phase_average(t, x, cycle_starts, cycles: int | None = 40, n_points: int = 2
                         temporal_mean=float(np.mean(waveform)), phase_std=float(np.std(waveform)),
                         cycles=mat, used=used, n_total=n_total, periods=periods_all[used],
                         info={'cycles_requested': cycles, 'select': select, 'lowpass_hz': lowpass_hz,
-                              'n_points': n_points, 'cycles_segmented': len(periods_all),
+                              'n_points': n_points, 'max_gap_fraction': max_gap_fraction,
+                              'cycles_segmented': len(periods_all),
                               'cycles_excluded_long': sum(1 for _, r in excluded if r == 'long'),
                               'cycles_excluded_gap': sum(1 for _, r in excluded if r == 'gap')})
 
@@ -265,7 +273,8 @@ def _series(path, topic, fld):
     return bag_reader.series(path, topic, fld)
 
 
-def load_bag_signal(path, topic: str, fld: str, phase_source: str = 'auto', wing: str = 'left'):
+def load_bag_signal(path, topic: str, fld: str, phase_source: str = 'auto', wing: str = 'left',
+                    servo_crossing: str = 'down'):
     """(t, x, cycle_starts, description) from a bag: the signal ``topic.fld`` and the
     wingbeat boundaries from ``cpg/state`` (``phase_<wing>``) or, when absent (or
     ``phase_source='servo'``), ``servo/command`` ``angle[0|1]``. Times are header
@@ -281,8 +290,8 @@ def load_bag_signal(path, topic: str, fld: str, phase_source: str = 'auto', wing
         src = f'cpg/state.phase_{wing} (omega = 0 crossings)'
     elif phase_source in ('auto', 'servo') and 'servo/command' in names:
         ts, ang = _series(path, 'servo/command', f'angle[{idx}]')
-        starts = cycle_starts_from_servo(ts, ang)
-        src = f'servo/command.angle[{idx}] (upward crossings of its running mean)'
+        starts = cycle_starts_from_servo(ts, ang, servo_crossing)
+        src = f'servo/command.angle[{idx}] ({servo_crossing}ward crossings of its running mean)'
     else:
         raise ValueError(f'{path}: no {"cpg/state" if phase_source == "cpg" else ""}'
                          f'{" or " if phase_source == "auto" else ""}'
@@ -349,6 +358,11 @@ def main(argv: list[str] | None = None) -> int:
                     help='4th-order Butterworth zero-phase low-pass cutoff before averaging')
     ap.add_argument('--phase-source', choices=('auto', 'cpg', 'servo'), default='auto')
     ap.add_argument('--wing', choices=('left', 'right'), default='left')
+    ap.add_argument('--servo-crossing', choices=('down', 'up'), default='down',
+                    help='servo segmentation: crossing of the mean that is omega = 0 (down: up-positive '
+                         'stroke angles, mid-downstroke, as our CPG)')
+    ap.add_argument('--max-gap', type=float, default=0.25,
+                    help='exclude cycles with a signal gap longer than this fraction of the cycle')
     ap.add_argument('--scale', type=float, default=1.0, help='multiply the signal (e.g. 57.2958 for deg)')
     ap.add_argument('--start', type=float, default=None, help='ignore data before this [s from start]')
     ap.add_argument('--end', type=float, default=None, help='ignore data after this [s from start]')
@@ -364,7 +378,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         from airpulse_bringup.bag_reader import BagReadError
 
-        t, x, starts, src = load_bag_signal(args.bag, args.topic, args.field, args.phase_source, args.wing)
+        t, x, starts, src = load_bag_signal(args.bag, args.topic, args.field, args.phase_source, args.wing,
+                                            args.servo_crossing)
         x = x * args.scale
         t_first = float(t[0])
         keep = np.ones(len(t), bool)
@@ -373,7 +388,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.end is not None:
             keep &= t <= t_first + args.end
         res = phase_average(t[keep], x[keep], starts, cycles=args.cycles or None, n_points=args.points,
-                            select=args.select, lowpass_hz=args.lowpass)
+                            select=args.select, lowpass_hz=args.lowpass, max_gap_fraction=args.max_gap)
     except (BagReadError, ValueError, OSError) as exc:
         print(f'airpulse phase-average: {exc}', file=sys.stderr)
         return 2
