@@ -135,7 +135,7 @@ PARAMS = [
           read_only=True),
     Param('clock_start_s', 0.0, 'publish_clock: simulated time at boot [s]', low=0.0, high=4.0e9,
           read_only=True),
-    Param('chunk_ms', 5.0, 'simulation chunk between link I/O [simulated ms]', low=1.0, high=20.0,
+    Param('chunk_ms', 2.0, 'simulation chunk between link I/O [simulated ms]', low=1.0, high=20.0,
           read_only=True),
     Param('ground_truth_rate_hz', 100.0, 'sim/ground_truth rate [Hz]', low=1.0, high=1000.0, read_only=True),
     Param('plant_dt', 0.002, 'plant integration step [s] (capped at the IMU period)', low=0.0002,
