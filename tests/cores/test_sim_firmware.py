@@ -88,12 +88,13 @@ def test_servo_watchdog_parks_the_wings_within_100_ms_and_reports_it():
     host = Host(fw)
     host.run(1.0, pulses=(1800, 1200))
     assert fw.armed
-    last_cmd = fw.time
+    last_cmd = fw.last_servo_cmd
     step = fw.plant.p.dt
     while fw.pulses != tuple(fw.calibration.neutral_us):
         host.msgs += host.dec.feed(fw.advance(step))
         assert fw.time - last_cmd <= 0.1 + step + 1e-9
     assert fw.watchdog_tripped and not fw.armed and fw.stats.watchdog_trips == 1
+    assert fw.tripped_at - last_cmd == pytest.approx(0.1, abs=1e-6)   # parked at exactly 100 ms
     assert fw.plant.target == pytest.approx([0.0, 0.0])      # servo targets at neutral
     host.run(0.3, send_servo=False)                            # the host keeps heart-beating
     hb = host.of(proto.Heartbeat)[-1]

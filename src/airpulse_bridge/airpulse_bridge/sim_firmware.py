@@ -119,6 +119,7 @@ class SimFirmware:
         self.cmd_pulses = tuple(self.calibration.neutral_us)
         self.pulses = tuple(self.calibration.neutral_us)
         self.parked_at: float | None = self.time
+        self.tripped_at: float | None = None
         self._next_hb = 0.0
         self._next_rc = 0.0
         self._out: list[bytes] = []
@@ -181,10 +182,12 @@ class SimFirmware:
 
     def _host_fresh(self, now: float) -> bool:
         last = self.last_host_heartbeat
-        return last is not None and now - last <= self.config.host_timeout
+        return last is not None and now - last < self.config.host_timeout - 1e-9
 
     def _cmd_fresh(self, now: float) -> bool:
-        return self.last_servo_cmd is not None and now - self.last_servo_cmd <= self.config.servo_timeout
+        # stale once a full servo_timeout has passed: the wings park at exactly 100 ms
+        last = self.last_servo_cmd
+        return last is not None and now - last < self.config.servo_timeout - 1e-9
 
     def _check_watchdog(self, now: float) -> None:
         if not self.armed:
@@ -196,6 +199,7 @@ class SimFirmware:
             reason = f'no host HEARTBEAT for {self.config.host_timeout * 1e3:g} ms'
         if reason is not None:
             self.watchdog_tripped = True
+            self.tripped_at = now
             self.stats.watchdog_trips += 1
             self._text(proto.LEVEL_WARN, f'servo watchdog: {reason}; wings parked at neutral')
             self._apply()
