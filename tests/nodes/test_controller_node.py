@@ -233,3 +233,25 @@ def test_bad_parameter_refused_at_startup(ros_graph):
     assert proc.wait(timeout=30) == 2
     out = ros_graph.output(proc)
     assert "'channel'" in out and 'elevator' in out and "'offset', 'star'" in out, out
+
+
+def test_board_link_loss_disarms(ros_context):
+    from airpulse_msgs.msg import LinkStatus
+    from airpulse_ros import STATE_QOS
+
+    rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0)
+    link_pub = rig.probe.create_publisher(LinkStatus, 'board/link', STATE_QOS)
+    assert ros_context.spin_until(lambda: link_pub.get_subscription_count() >= 1, 10.0)
+    link_pub.publish(LinkStatus(connected=True, port='tcp://127.0.0.1:5760'))
+    assert rig.pump(lambda: rig.node.link_connected is True)
+    assert rig.pump(lambda: len(rig.mods) >= 3)
+    assert rig.call_arm(True).success
+    assert rig.pump(lambda: any(m.armed for m in rig.mods))
+    link_pub.publish(LinkStatus(connected=False, port='tcp://127.0.0.1:5760', heartbeat_age=0.6))
+    assert rig.pump(lambda: not rig.node.armed)
+    n = len(rig.mods)
+    assert rig.pump(lambda: any(not m.armed for m in rig.mods[n:]))
+    first_neutral = next(i for i in range(n, len(rig.mods)) if not rig.mods[i].armed)
+    assert rig.pump(lambda: len(rig.mods) > first_neutral + 3)
+    assert all(not m.armed and m.delta_s == 0.0 for m in rig.mods[first_neutral:])
+    assert rig.pump(lambda: rig.status and not rig.status[-1].armed)

@@ -65,8 +65,8 @@ from airpulse_controller.references import (
     TopicReference,
     make_profile,
 )
-from airpulse_msgs.msg import AttitudeEstimate, AttitudeSetpoint, ControllerStatus, Modulation
-from airpulse_ros import COMMAND_QOS, ns_to_stamp, run_node, stamp_to_ns
+from airpulse_msgs.msg import AttitudeEstimate, AttitudeSetpoint, ControllerStatus, LinkStatus, Modulation
+from airpulse_ros import COMMAND_QOS, STATE_QOS, ns_to_stamp, run_node, stamp_to_ns
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
 
 DEG = math.pi / 180.0
@@ -272,6 +272,11 @@ class AttitudeControllerNode(Node):
         self.create_subscription(AttitudeEstimate, 'attitude', self._on_attitude, COMMAND_QOS)
         self.create_subscription(AttitudeSetpoint, 'attitude/setpoint', self._on_setpoint, COMMAND_QOS)
         self.create_service(SetBool, 'arm', self._on_arm)
+        self.disarm_on_link_loss = declare_parameters(self, [Param(
+            'disarm_on_link_loss', True, 'disarm when board/link reports the board lost (no heartbeat)',
+            read_only=True)])['disarm_on_link_loss']
+        self.link_connected: bool | None = None
+        self.create_subscription(LinkStatus, 'board/link', self._on_link, STATE_QOS)
         self.create_timer(min(self.p['estimate_timeout'] / 2.0, 0.05), self._on_timer)
         self.get_logger().info(
             f'channel {self.channel}: pitch Kp/Ki/Kd {self.p["pitch_kp"]}/{self.p["pitch_ki"]}/'
@@ -354,6 +359,16 @@ class AttitudeControllerNode(Node):
             stamp = self._last_stamp_ns if self._last_stamp_ns is not None else self._now_ns()
             self._publish(stamp, self.law.allocator.neutral(), None, None, None)
         return True, 'disarmed'
+
+    def _on_link(self, msg: LinkStatus) -> None:
+        """Board link watch: a lost board (no heartbeat) disarms the controller."""
+        was = self.link_connected
+        self.link_connected = bool(msg.connected)
+        if was and not msg.connected:
+            self.get_logger().error(f'board link lost ({msg.port}, heartbeat age {msg.heartbeat_age:.2f} s)'
+                                    + ('; disarming' if self.disarm_on_link_loss and self.armed else ''))
+            if self.disarm_on_link_loss:
+                self.disarm()
 
     def _on_arm(self, request, response):
         response.success, response.message = self.arm() if request.data else self.disarm()
