@@ -14,7 +14,9 @@ setup(
     zip_safe=True,
     maintainer='AirPulse developers',
     maintainer_email='dev@airpulse.invalid',
-    description='Board link: wire protocol codec, board_bridge node, simulated board with its physics plant, legacy-log import.',
+    description=(
+        'Board link: wire protocol codec, board_bridge node, simulated board and its physics plant, '
+        'legacy-log import.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

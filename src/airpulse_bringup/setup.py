@@ -18,7 +18,8 @@ setup(
     zip_safe=True,
     maintainer='AirPulse developers',
     maintainer_email='dev@airpulse.invalid',
-    description='Launch files, the airpulse command, MCAP recording, ground station, reports and identification.',
+    description=(
+        'Launch files, the airpulse command, MCAP recording, ground station, reports and identification.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

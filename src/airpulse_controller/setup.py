@@ -14,7 +14,9 @@ setup(
     zip_safe=True,
     maintainer='AirPulse developers',
     maintainer_email='dev@airpulse.invalid',
-    description='PID pitch and yaw loops on the measured control channels, allocation, references, arming and failsafe.',
+    description=(
+        'PID pitch and yaw loops on the measured control channels, allocation, references, '
+        'arming and failsafe.'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
