@@ -1,4 +1,90 @@
-# Parameters of the AirPulse graph against the real ESP32 board (ROS 2 params-file format).
-# Load with: --ros-args --params-file config/sim.yaml
-/**:
-  ros__parameters: {}
+# AirPulse graph against the REAL ESP32 board (ROS 2 params-file format, one section per node).
+# Load with: --ros-args --params-file config/sim.yaml   (airpulse fly does; flight.launch.py board:=esp32)
+# Values are the nodes' defaults unless a comment says otherwise; every value is range-checked
+# at start-up (a bad one stops the node naming parameter, value and allowed range).
+
+board_bridge:
+  ros__parameters:
+    port: serial:///dev/ttyUSB0:921600   # or a bare device path, tcp://host:port
+    heartbeat_period: 0.2
+    connection_timeout: 0.5           # board declared lost after this long without a heartbeat [s]
+    retry_period: 0.2
+    status_period: 0.2
+    imu_frame_id: imu_link
+    latency_log: ''                   # path: log imu_stamp_ns,arrival_ns,sent_ns per SERVO_CMD
+
+estimator:
+  ros__parameters:
+    gain: 0.1
+    zeta: 0.0
+    use_mag: false                    # the paper flew 6-axis indoors
+    world_frame: enu
+    constant_dt: 0.0
+    orientation_stddev: 0.05
+    sensor_to_body_rpy_deg: [0.0, 0.0, 0.0]   # the board sends body-frame FLU (docs/protocol.md)
+    gyro_saturation_deg_s: 1990.0
+    max_dt: 0.1
+    time_jump_reset: 1.0
+    rls_pitch: true
+    rls_roll: true
+    rls_frequency_hz: 3.25
+    rls_forgetting: 0.97
+    rls_use_cpg_phase: true           # the paper's adaptive regressor from cpg/state
+    rls_cpg_timeout: 0.1
+    baro_reference_samples: 10
+
+attitude_controller:
+  ros__parameters:
+    channel: offset                   # offset | star; the gains default to the paper's for the channel
+    pitch_feedback: pitch_slow
+    derivative_cutoff_hz: 2.0
+    delta_s_max_deg: 15.0
+    delta_d_max_deg: 15.0
+    a_s_max: 0.3
+    a_d_max: 0.3
+    delta_wing_max_deg: 20.0
+    a_wing_max: 0.3
+    star_a_per_deg: 0.02
+    delta0_deg: 0.0
+    a0: 0.0
+    amplitude_deg: 45.0
+    frequency: 3.25
+    estimate_timeout: 0.05
+    auto_arm: false
+    reference: profile                # profile | topic | fixed
+    profile: step                     # the paper's Fig. 5F pitch steps
+    step_times: [0.0, 11.0, 13.5, 18.25]
+    step_pitch_deg: [-34.0, -6.0, -34.0, -15.0]
+
+star_cpg:
+  ros__parameters:
+    mode: slaved                      # one servo step per modulation (the board's single loop)
+    servo_rate_hz: 100.0
+    law: extended
+    smoothing: auto
+    filter_cutoff_hz: 2.0
+    a_max: 0.45
+    modulation_timeout: 0.2
+    nominal_frequency: 3.25
+    nominal_amplitude_deg: 45.0
+    nominal_delta_deg: 0.0
+    nominal_a: 0.0
+    park_angle_deg: 0.0
+    servo_left:  {neutral_us: 1400.0, us_per_rad: 896.0, direction: 1,  min_us: 500.0, max_us: 2500.0}
+    servo_right: {neutral_us: 1600.0, us_per_rad: 896.0, direction: -1, min_us: 500.0, max_us: 2500.0}
+
+recorder:
+  ros__parameters:
+    bag: ''                           # '' -> bags/rosbag2_<UTC date-time>
+    include_regex: ''
+    exclude_regex: ''
+    compression: zstd
+    chunk_duration_s: 1.0             # the most a SIGKILL can lose
+    split_size_mb: 0.0
+    split_duration_s: 0.0
+
+ground_station:
+  ros__parameters:
+    host: 127.0.0.1
+    port: 8765
+    status_line: true
