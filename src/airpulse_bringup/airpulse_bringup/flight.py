@@ -352,6 +352,14 @@ class Flight:
 
     def _check_alive(self):
         dead = self._dead()
+        if dead == ['sim_board']:
+            # the board's side went away: what the flight sees is a lost link (as with a real
+            # board); the controller disarms itself on it, the director confirms
+            _wait(lambda: self.director.link_lost, 2.0)
+            if self.director.link_lost:
+                self.director.set_armed(False, timeout=1.0)
+                raise FlightError('board link lost (sim_board died); controller disarmed, flight stopped',
+                                  EXIT_LINK_LOST)
         if dead:
             details = ''
             if not self.args.composed:
