@@ -115,7 +115,8 @@ class BoardBridge(Node):
         super().__init__('board_bridge', **kwargs)
         self.p = declare_parameters(self, PARAMS)
         self.add_post_set_parameters_callback(self._on_params)  # after the range checks passed
-        self._closed = False
+        self._closed = False    # no more publishing (context shut down or close() called)
+        self._finished = False  # close() done
         self._lock = threading.Lock()
         self._start_mono = time.monotonic_ns()
 
@@ -158,6 +159,8 @@ class BoardBridge(Node):
         self.link = Link(self.p['port'], self._on_messages, self._on_open, self._on_close,
                          default_baudrate=self.p['baudrate'], retry_period=self.p['retry_period'])
         self._publish_status()  # latched: disconnected until the board's first heartbeat
+        # Ctrl-C shuts the context down before close() runs: stop publishing from the link thread
+        self.context.on_shutdown(self._on_context_shutdown)
         self.link.start()
         self.get_logger().info(f'board link {self.p["port"]}: waiting for the board '
                                f'(heartbeat {self.p["heartbeat_period"]} s, '
@@ -200,9 +203,20 @@ class BoardBridge(Node):
             self.get_logger().warning(f'port {self.p["port"]} closed: {reason}; retrying every '
                                       f'{self.p["retry_period"]} s')
 
+    def _on_context_shutdown(self) -> None:
+        self._closed = True  # close() still stops the thread and flushes the log
+
     def _on_messages(self, pairs, arrival_mono: int) -> None:
         if self._closed:
             return
+        try:
+            self._dispatch(pairs, arrival_mono)
+        except Exception:
+            if not self._closed:
+                raise  # logged by the link thread
+            # the context shut down while we were publishing: nothing to report
+
+    def _dispatch(self, pairs, arrival_mono: int) -> None:
         # arrival on the node clock (ROS time), read right after the port read
         arrival = arrival_mono + (self.get_clock().now().nanoseconds - time.monotonic_ns())
         for _seq, m in pairs:
@@ -456,9 +470,9 @@ class BoardBridge(Node):
     # ------------------------------------------------------------------ shutdown
     def close(self) -> None:
         """Stop the link thread and flush the latency log (idempotent; run_node calls it)."""
-        if self._closed:
+        if self._finished:
             return
-        self._closed = True
+        self._finished = self._closed = True
         self.link.stop()
         if self._latency_file is not None:
             self._latency_file.flush()
