@@ -110,7 +110,8 @@ Support, drag, damping (ASSUMED reduced-order forms)
     -D H / I_mean (D = 3e-3, 4e-3, 3e-3 N m s) acts on the total angular
     momentum, i.e. on the stroke-averaged body rate (flapping counter-torque);
     the intra-stroke wing-body exchange is left undamped. A flat ground at
-    z = 0 stops a fall.
+    z = 0 stops a fall. :meth:`Plant.hold` clamps the body (a hand holding the
+    robot before a hand launch; the IMU then feels gravity only).
 
 Translation and the IMU (Results "Demonstration of undulatory free flight")
     The CG moves under the aerodynamic forces and gravity (g = 9.81 m/s^2).
@@ -574,6 +575,17 @@ class Plant:
         self.fixed_body = False
         self._kinematics()
 
+    def hold(self) -> None:
+        """Clamp the body where it is (a hand holding the robot before the launch).
+
+        The wings keep moving; the body neither rotates nor translates and the
+        IMU feels gravity only. ``fixed_body = False`` releases it at rest.
+        """
+        self.fixed_body = True
+        self.vel = (0.0, 0.0, 0.0)
+        self.H = self.h_rel
+        self.omega = (0.0, 0.0, 0.0)
+
     def set_servo_pulses(self, left_us: float, right_us: float) -> None:
         """Servo targets from PWM pulse widths [us] (SERVO_CMD)."""
         cal = self.calibration
@@ -743,8 +755,12 @@ class Plant:
             self.pitch_moment = M[1]
             self.t += dt
             if self.fixed_body:
-                self.H = self.h_rel  # body clamped: no rotation
+                self.H = self.h_rel  # body clamped: no rotation, no translation
                 self.omega = (0.0, 0.0, 0.0)
+                self.vel = (0.0, 0.0, 0.0)
+                # the IMU of a body held still feels gravity only: R^T (0, 0, g)
+                self.specific_force = (G0 * R[2][0], G0 * R[2][1], G0 * R[2][2])
+                self._prev_cdot = None
                 continue
             # angular momentum about the CG, body frame: dH/dt = tau - omega x H
             H = self.H

@@ -23,6 +23,20 @@ Time
   milliseconds, paced at ``real_time_factor`` x real time (1.0 default: real
   time; > 1 faster, for tests using sim time). Board timestamps are the
   simulated time since boot.
+- The board clock (timestamps, watchdog) follows the wall clock; the
+  physics is held rather than raced to catch up when the thread was not
+  scheduled for more than ``stall_threshold_ms`` (a loaded machine), and,
+  armed with ``lockstep``, when the host has not yet answered: each
+  SERVO_CMD lets the physics run one IMU period (the board's single 100 Hz
+  loop), so a late host makes the physics wait, at most until the servo
+  watchdog trips, instead of flying on stale pulses.
+  Sensors sample on the physics time, so IMU samples are exactly one period
+  of physics apart while their stamps stay on the wall clock (see
+  :mod:`airpulse_bridge.sim_firmware`, "Simulation-only behaviours"; the
+  estimator should use ``constant_dt`` = the IMU period). ``lockstep`` false
+  gives a free-running real-time board.
+- Hand launch (``hold_until_armed``): held at the initial pose until armed
+  and flapping for ``launch_delay_s``.
 - ``publish_clock`` true: publishes ``/clock`` (rosgraph_msgs/Clock) with
   the simulated time (starting at ``clock_start_s``) every chunk, so a graph
   with ``use_sim_time`` runs on the board's time; ``sim/ground_truth`` is
@@ -146,6 +160,22 @@ PARAMS = [
           high=80.0, read_only=True),
     Param('initial_yaw_deg', 0.0, 'start heading [deg], ENU', low=-180.0, high=180.0, read_only=True),
     Param('seed', 0, 'random seed of the sensor noise and biases', low=0, high=2**31 - 1, read_only=True),
+    Param('hold_until_armed', True, 'hand launch: hold the robot at its initial pose (IMU: gravity only) '
+          'until armed and flapping for launch_delay_s, then release it', read_only=True),
+    Param('launch_delay_s', 1.0, 'hand launch: flapping time before the release [s]', low=0.0, high=10.0,
+          read_only=True),
+    Param('lockstep', True, 'armed: one IMU period of physics per SERVO_CMD; without one the physics '
+          'waits (the board clock runs on) until the next or the servo watchdog. false: free-running '
+          'real time', read_only=True),
+    Param('lockstep_depth', 3, 'lockstep: IMU samples the host may have in flight (credit cap; 1 = strict '
+          'one-sample loop, more pipelines a slow host at that many samples of extra latency)', low=1,
+          high=10, read_only=True),
+    Param('lockstep_timeout_ms', 40.0, 'lockstep: after this long [ms, wall] without an answer the physics '
+          'runs one IMU period anyway (a message lost in the host loop); keep below servo_timeout',
+          low=5.0, high=1000.0, read_only=True),
+    Param('stall_threshold_ms', 20.0, 'a simulation thread this far behind the wall clock was not '
+          'scheduled: the physics is held over the gap instead of catching up [ms]', low=2.0, high=1000.0,
+          read_only=True),
     *_servo_params('left', *_LEFT),
     *_servo_params('right', *_RIGHT),
 ]
@@ -194,6 +224,14 @@ class _TcpServer:
                 break
             chunks.append(data)
         return b''.join(chunks)
+
+    def wait_readable(self, timeout: float) -> None:
+        """Block up to ``timeout`` [s] for host data (or a new connection)."""
+        socks = [self.sock] + ([self.client] if self.client is not None else [])
+        try:
+            select.select(socks, [], [], timeout)
+        except (OSError, ValueError):
+            time.sleep(timeout)
 
     def send(self, data: bytes) -> None:
         if self.client is None or not data:
@@ -265,6 +303,13 @@ class _PtyServer:
             chunks.append(data)
         return b''.join(chunks)
 
+    def wait_readable(self, timeout: float) -> None:
+        """Block up to ``timeout`` [s] for host data."""
+        try:
+            select.select([self.master], [], [], timeout)
+        except (OSError, ValueError):
+            time.sleep(timeout)
+
     def send(self, data: bytes) -> None:
         view = memoryview(data)
         while view:
@@ -309,13 +354,17 @@ class SimBoardNode(Node):
             imu_rate_hz=p['imu_rate_hz'], mag_rate_hz=p['mag_rate_hz'], baro_rate_hz=p['baro_rate_hz'],
             power_rate_hz=p['power_rate_hz'], rc_rate_hz=p['rc_rate_hz'],
             heartbeat_rate_hz=p['heartbeat_rate_hz'], servo_timeout=p['servo_timeout'],
-            host_timeout=p['host_timeout'], rc_override=bool(p['rc_override']), seed=int(p['seed']))
+            host_timeout=p['host_timeout'], rc_override=bool(p['rc_override']), seed=int(p['seed']),
+            hold_until_armed=bool(p['hold_until_armed']), launch_delay=float(p['launch_delay_s']),
+            lockstep=bool(p['lockstep']), lockstep_max_credit=int(p['lockstep_depth']))
         plant_params = PlantParams(dt=float(p['plant_dt']), servo_calibration=cal)
         self.fw = SimFirmware(config=config, plant_params=plant_params)
         self.fw.plant.reset(pitch=p['initial_pitch_deg'] * DEG, yaw=p['initial_yaw_deg'] * DEG,
                             position=(0.0, 0.0, float(p['initial_altitude'])))
         self.fw.t0 = self.fw.plant.t
         self.fw.plant.set_servo_pulses(*self.fw.pulses)
+        if self.fw.held:
+            self.fw.plant.hold()
         self._rc_override = bool(p['rc_override'])
         self._lock = threading.Lock()
 
@@ -337,6 +386,9 @@ class SimBoardNode(Node):
             + (', publishing /clock' if self.pub_clock else ''))
         if kind == 'pty':
             self.get_logger().info(f'pty slave device: {self.link.path}')
+        self.stats_held = 0.0       # board-clock seconds the physics waited for the host (lockstep)
+        self.grants = 0
+        self.stats_stalled = 0.0    # ... was held because this thread was not scheduled
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='sim_board', daemon=True)
         self._thread.start()
@@ -357,11 +409,15 @@ class SimBoardNode(Node):
         fw = self.fw
         chunk = float(p['chunk_ms']) * 1e-3
         rtf = float(p['real_time_factor'])
+        stall = float(p['stall_threshold_ms']) * 1e-3
         gt_period = 1.0 / float(p['ground_truth_rate_hz'])
         next_gt = 0.0
         clock0 = float(p['clock_start_s'])
         wall0 = time.monotonic()
         sim0 = fw.time
+        next_report = wall0 + 5.0
+        lockstep_timeout = float(p['lockstep_timeout_ms']) * 1e-3
+        hold_since = None
         try:
             while not self._stop.is_set():
                 data = self.link.poll()
@@ -371,22 +427,54 @@ class SimBoardNode(Node):
                     rc = self._rc_override
                 if rc != fw.rc_override:
                     fw.set_rc_override(rc)
+                wall = time.monotonic()
+                # board clock on the wall clock (x rtf); physics held rather than raced to catch up
+                behind = sim0 + (wall - wall0) * rtf - fw.time
+                excused = behind > stall        # this thread was not scheduled: not the host's fault
+                hold = fw.lockstep_hold()
+                if behind > 0.0 and (hold or behind > stall):
+                    fw.pause(behind, excuse_host=excused)
+                    if excused:
+                        self.stats_stalled += behind
+                    else:
+                        self.stats_held += behind
+                if wall >= next_report:
+                    next_report = wall + (1.0 if os.environ.get('AIRPULSE_SIM_DEBUG') else 5.0)
+                    if os.environ.get('AIRPULSE_SIM_DEBUG'):
+                        self.get_logger().info(
+                            f'debug: armed {fw.armed} held {fw.held} credit {fw._credit:.4f} '
+                            f'cmds {fw.stats.servo_cmds} hb {fw.stats.host_heartbeats} hold {hold} '
+                            f'grants {self.grants}')
+                    self.get_logger().info(
+                        f'board clock {fw.time:.1f} s: physics {fw.physics_time:.1f} s, held for the host '
+                        f'(lockstep) {self.stats_held:.2f} s, simulator not scheduled '
+                        f'{self.stats_stalled:.2f} s')
+                if hold and fw.lockstep_hold():
+                    if hold_since is None:
+                        hold_since = wall
+                    elif wall - hold_since > lockstep_timeout:
+                        fw.grant()
+                        self.grants += 1
+                        hold_since = None
+                    self.link.send(fw.drain())
+                    if fw.lockstep_hold():
+                        self.link.wait_readable(0.001)
+                        continue
+                hold_since = None
                 out = fw.advance(chunk)
                 self.link.send(out)
                 now = fw.time
                 if self.pub_clock is not None:
                     ns = int(round((clock0 + now) * 1e9))
                     self.pub_clock.publish(Clock(clock=ns_to_stamp(ns)))
-                if now >= next_gt - 1e-9:
-                    next_gt = now + gt_period if now - next_gt > gt_period else next_gt + gt_period
+                pt = fw.physics_time
+                if pt >= next_gt - 1e-9:
+                    next_gt = pt + gt_period if pt - next_gt > gt_period else next_gt + gt_period
                     self._publish_truth(now, clock0)
-                # pacing: simulated time runs at rtf x wall time
-                lag = (now - sim0) / rtf - (time.monotonic() - wall0)
+                # pacing: the board clock runs at rtf x wall time
+                lag = (fw.time - sim0) / rtf - (time.monotonic() - wall0)
                 if lag > 0:
                     self._stop.wait(lag)
-                elif lag < -1.0:        # far behind (loaded machine): do not try to catch up
-                    wall0 = time.monotonic()
-                    sim0 = now
         except Exception as exc:  # report, never hang silently
             self.get_logger().error(f'simulation thread stopped: {exc!r}')
             raise

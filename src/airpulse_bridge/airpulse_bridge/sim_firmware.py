@@ -31,6 +31,27 @@ Behaviours (docs/protocol.md section 4, issue 7):
   ``rc_rate_hz`` with ``rc_channels``.
 - Pulses from SERVO_CMD are clamped to the board's hard limits
   ``pulse_limits_us`` (500..2500 us) and applied at once (no queue).
+
+Simulation-only behaviours (a real board has neither; issue 10):
+
+- Hand launch (``hold_until_armed``, default on): the paper's flights are
+  hand-launched, so the simulated robot is held "in the hand" at its initial
+  pose (body fixed, the IMU sees gravity only) until the board has been armed
+  and flapping for ``launch_delay`` (1.0 s: the CPG's amplitude ramp), then
+  released. Without it, the several seconds a graph takes to start would drop
+  the parked robot from ``initial_altitude`` onto the ground.
+- Board clock vs physics (:meth:`SimFirmware.pause`): the board clock
+  (timestamps, watchdog, host freshness) is the physics time plus
+  ``paused``, the board-clock time during which the physics was held. The
+  node holds the physics (keeping the clock on the wall) when the host is
+  late (``lockstep``, :meth:`SimFirmware.lockstep_hold`: one IMU period of
+  physics per SERVO_CMD while armed) and when its own thread
+  was descheduled (then the host is excused: its deadlines move with the
+  clock). The sensors sample on the physics time, so consecutive IMU samples
+  are always exactly one sample period of physics apart (an estimator with
+  ``constant_dt`` = the IMU period integrates them exactly), while their
+  timestamps stay on the wall clock that the host's board-clock filter and
+  freshness checks expect.
 """
 
 from __future__ import annotations
@@ -62,6 +83,10 @@ class FirmwareConfig:
     pulse_limits_us: tuple[float, float] = (500.0, 2500.0)
     seed: int = 0
     firmware_version: str = FIRMWARE_VERSION
+    hold_until_armed: bool = True
+    launch_delay: float = 1.0
+    lockstep: bool = False
+    lockstep_max_credit: int = 1
 
     def __post_init__(self):
         if not (100.0 <= self.imu_rate_hz <= 1000.0):
@@ -71,6 +96,8 @@ class FirmwareConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f'{name} = {v!r} must be a finite number > 0')
+        if not (isinstance(self.launch_delay, (int, float)) and 0.0 <= self.launch_delay <= 10.0):
+            raise ValueError(f'launch_delay = {self.launch_delay!r} out of range [0, 10]')
 
 
 @dataclass
@@ -109,6 +136,11 @@ class SimFirmware:
         self.decoder = proto.Decoder()
         self.stats = FirmwareStats()
         self.t0 = plant.t
+        self.paused = 0.0               # board-clock time with the physics held [s] (sim only)
+        self.held = bool(c.hold_until_armed)   # in the launcher's hand (sim only)
+        self.released_at: float | None = None
+        self._armed_since: float | None = None
+        self._credit = 0.0              # lockstep: physics time granted by SERVO_CMDs [s]
         self.armed = False
         self.watchdog_tripped = False
         self.rc_override = bool(c.rc_override)
@@ -131,8 +163,58 @@ class SimFirmware:
 
     @property
     def time(self) -> float:
-        """Board uptime [s] (the plant's simulated time since boot)."""
+        """Board clock: uptime [s] = physics time since boot + time the physics was held."""
+        return self.plant.t - self.t0 + self.paused
+
+    @property
+    def physics_time(self) -> float:
+        """Simulated physics time since boot [s] (what the sensors sample on)."""
         return self.plant.t - self.t0
+
+    def pause(self, duration: float, excuse_host: bool = False) -> None:
+        """The board clock runs on by ``duration`` [s] while the physics is held (sim only).
+
+        ``excuse_host``: the hold was the simulator's own fault (its thread was
+        not scheduled), so the host's deadlines (servo watchdog, heartbeat
+        freshness) move with the clock; otherwise (lockstep waiting for the
+        host) the host's silence counts and the watchdog trips as on the board.
+        """
+        if not (duration > 0.0 and math.isfinite(duration)):
+            return
+        self.paused += duration
+        if excuse_host:
+            if self.last_servo_cmd is not None:
+                self.last_servo_cmd += duration
+            if self.last_host_heartbeat is not None:
+                self.last_host_heartbeat += duration
+            if self._armed_since is not None:
+                self._armed_since += duration
+        self._check_watchdog(self.time)
+        self._housekeeping(self.time)
+
+    def lockstep_hold(self) -> bool:
+        """True when the physics must wait for the host (``lockstep``, armed, no credit left).
+
+        Lockstep (sim only): armed, every SERVO_CMD lets the physics run one
+        IMU period further (the credit is capped at ``lockstep_max_credit``
+        periods, so at most that many samples are ever in flight in the host's
+        loop); with none left it waits, while the board clock runs on, for the
+        next SERVO_CMD, a :meth:`grant` (the node's ``lockstep_timeout``: a
+        message lost on the way) or the servo watchdog. The host's 100 Hz loop then
+        meets the plant as the board's single loop does, however late a loaded
+        host answers.
+        """
+        return self.config.lockstep and self.armed and self._credit < self.plant.p.dt - 1e-12
+    def grant(self) -> None:
+        """Lockstep: let the physics run one IMU period without a SERVO_CMD (a lost message)."""
+        if self.config.lockstep and self.armed:
+            self._credit += 1.0 / self.config.imu_rate_hz
+
+    def drain(self) -> bytes:
+        """Frames produced outside :meth:`advance` (e.g. a watchdog trip during a hold)."""
+        out = b''.join(self._out)
+        self._out.clear()
+        return out
 
     def timestamp_us(self, t: float | None = None) -> int:
         return int(round((self.time if t is None else t) * 1e6)) & 0xFFFFFFFF
@@ -166,6 +248,11 @@ class SimFirmware:
             if self.watchdog_tripped and self.cmd_armed and self._host_fresh(now):
                 self.watchdog_tripped = False
                 self._text(proto.LEVEL_INFO, 'servo watchdog cleared: SERVO_CMD stream resumed')
+            self._apply()
+            if self.armed and self.config.lockstep:
+                period = 1.0 / self.config.imu_rate_hz
+                self._credit = min(self.config.lockstep_max_credit * period, self._credit + period)
+            return
         self._apply()
 
     def set_rc_override(self, active: bool) -> None:
@@ -218,12 +305,48 @@ class SimFirmware:
             self.pulses = tuple(self.calibration.neutral_us)
         if self.armed != was:
             self._text(proto.LEVEL_INFO, 'armed' if self.armed else 'disarmed: wings parked')
+        if not self.armed:
+            self._credit = 0.0
+        if self.armed and self._armed_since is None:
+            self._armed_since = now
+        elif not self.armed and not self.watchdog_tripped:
+            self._armed_since = None
         if not self.armed and not self.rc_override:
             if self.parked_at is None:
                 self.parked_at = now
         else:
             self.parked_at = None
         self.plant.set_servo_pulses(*self.pulses)
+
+    def _housekeeping(self, now: float) -> None:
+        """RC frames and HEARTBEAT, due on the board clock (they go on while the physics is held)."""
+        c = self.config
+        if now >= self._next_rc - 1e-9:
+            self._next_rc = max(self._next_rc + 1.0 / c.rc_rate_hz, now)
+            ch = list(c.rc_channels)
+            if len(ch) > 4:   # the override switch channel
+                ch[4] = 2000 if self.rc_override else 1000
+            self._send(proto.Rc(timestamp_us=self.timestamp_us(now), override_active=self.rc_override,
+                                channels=tuple(ch)))
+        if now >= self._next_hb - 1e-9:
+            self._next_hb = max(self._next_hb + 1.0 / c.heartbeat_rate_hz, now)
+            self._send(self.heartbeat())
+
+    def _update_launch(self, now: float) -> None:
+        """Hand launch: held at the initial pose until armed (or flown by the pilot) for launch_delay."""
+        if not self.held:
+            return
+        if self.rc_override and self._armed_since is None:
+            self._armed_since = now
+        since = self._armed_since
+        if since is not None and now - since >= self.config.launch_delay - 1e-9:
+            self.held = False
+            self.released_at = now
+            self.plant.fixed_body = False
+            self._text(proto.LEVEL_INFO, f'launched: released from the hand after '
+                                         f'{self.config.launch_delay:g} s of flapping')
+        else:
+            self.plant.hold()
 
     def _manual_pulses(self, now: float) -> tuple[float, float]:
         """The simulated pilot's manual rhythm: nominal zeta sin(2 pi f t) about neutral."""
@@ -252,39 +375,37 @@ class SimFirmware:
         dt = plant.p.dt
         n = max(0, int(round(duration / dt)))
         c = self.config
+        lockstep = c.lockstep
         for _ in range(n):
             now = self.time
             self._check_watchdog(now)
+            if lockstep and self.armed:
+                if self._credit < dt - 1e-12:
+                    break               # wait for the host's next SERVO_CMD
+                self._credit -= dt
             if self.rc_override:
                 self.pulses = self._manual_pulses(now)
                 plant.set_servo_pulses(*self.pulses)
+            self._update_launch(now)
             plant.step()
             now = self.time
+            pt = self.physics_time          # sensors sample on the physics, stamps on the board clock
             self.imu.accumulate(plant.specific_force, plant.omega)
-            if self.imu.due(now):
-                s = self.imu.sample(now)
+            if self.imu.due(pt):
+                s = self.imu.sample(pt)
                 self._send(proto.Imu(timestamp_us=self.timestamp_us(now), accel=s.accel, gyro=s.gyro,
                                      temperature=s.temperature))
-            if self.mag.due(now):
+            if self.mag.due(pt):
                 self._send(proto.Mag(timestamp_us=self.timestamp_us(now),
-                                     magnetic_field=self.mag.sample(now, plant.q)))
-            if self.baro.due(now):
-                pa, temp = self.baro.sample(now, plant.state().imu_position[2])
+                                     magnetic_field=self.mag.sample(pt, plant.q)))
+            if self.baro.due(pt):
+                pa, temp = self.baro.sample(pt, plant.state().imu_position[2])
                 self._send(proto.Baro(timestamp_us=self.timestamp_us(now), pressure=pa, temperature=temp))
-            if self.power.due(now):
-                v, cur = self.power.sample(now, plant.servo_work)
+            if self.power.due(pt):
+                v, cur = self.power.sample(pt, plant.servo_work)
                 self._send(proto.Power(timestamp_us=self.timestamp_us(now), bus_voltage=v,
                                        servo_current=cur))
-            if now >= self._next_rc - 1e-9:
-                self._next_rc += 1.0 / c.rc_rate_hz
-                ch = list(c.rc_channels)
-                if len(ch) > 4:   # the override switch channel
-                    ch[4] = 2000 if self.rc_override else 1000
-                self._send(proto.Rc(timestamp_us=self.timestamp_us(now), override_active=self.rc_override,
-                                    channels=tuple(ch)))
-            if now >= self._next_hb - 1e-9:
-                self._next_hb += 1.0 / c.heartbeat_rate_hz
-                self._send(self.heartbeat())
+            self._housekeeping(now)
         out = b''.join(self._out)
         self._out.clear()
         return out
