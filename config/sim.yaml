@@ -18,6 +18,11 @@ sim_board:
     publish_clock: false
     initial_pitch_deg: -20.0
     seed: 0
+    hold_until_armed: true            # hand launch: held at the initial pose until armed and flapping...
+    launch_delay_s: 1.0               # ...for this long, then released
+    lockstep: true                    # armed: one IMU period of physics per SERVO_CMD (a loaded host waits)
+    lockstep_depth: 3                 # IMU samples the host loop may have in flight
+    lockstep_timeout_ms: 40.0         # no answer this long: run one period anyway (a lost message)
 
 board_bridge:
   ros__parameters:
@@ -35,7 +40,9 @@ estimator:
     zeta: 0.0
     use_mag: false                    # the paper flew 6-axis indoors
     world_frame: enu
-    constant_dt: 0.0
+    constant_dt: 0.01                 # = 1 / sim_board imu_rate_hz: the simulated board's IMU samples are
+                                      # exactly one period of physics apart; their stamps also span the
+                                      # time the physics was held (lockstep), which must not be integrated
     orientation_stddev: 0.05
     sensor_to_body_rpy_deg: [0.0, 0.0, 0.0]   # the board sends body-frame FLU (docs/protocol.md)
     gyro_saturation_deg_s: 1990.0
