@@ -19,10 +19,10 @@ sim_board:
     initial_pitch_deg: -20.0
     seed: 0
     hold_until_armed: true            # hand launch: held at the initial pose until armed and flapping...
-    launch_delay_s: 1.0               # ...for this long, then released
+    launch_delay_s: 0.5               # ...for this long, then released
     lockstep: true                    # armed: one IMU period of physics per SERVO_CMD (a loaded host waits)
-    lockstep_depth: 3                 # IMU samples the host loop may have in flight
-    lockstep_timeout_ms: 40.0         # no answer this long: run one period anyway (a lost message)
+    lockstep_depth: 2                 # IMU samples the host loop may have in flight
+    lockstep_timeout_ms: 80.0         # no answer this long: run one period anyway (a lost message)
 
 board_bridge:
   ros__parameters:

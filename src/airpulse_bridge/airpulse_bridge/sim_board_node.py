@@ -162,15 +162,15 @@ PARAMS = [
     Param('seed', 0, 'random seed of the sensor noise and biases', low=0, high=2**31 - 1, read_only=True),
     Param('hold_until_armed', True, 'hand launch: hold the robot at its initial pose (IMU: gravity only) '
           'until armed and flapping for launch_delay_s, then release it', read_only=True),
-    Param('launch_delay_s', 1.0, 'hand launch: flapping time before the release [s]', low=0.0, high=10.0,
+    Param('launch_delay_s', 0.5, 'hand launch: flapping time before the release [s]', low=0.0, high=10.0,
           read_only=True),
     Param('lockstep', True, 'armed: one IMU period of physics per SERVO_CMD; without one the physics '
           'waits (the board clock runs on) until the next or the servo watchdog. false: free-running '
           'real time', read_only=True),
-    Param('lockstep_depth', 3, 'lockstep: IMU samples the host may have in flight (credit cap; 1 = strict '
+    Param('lockstep_depth', 2, 'lockstep: IMU samples the host may have in flight (credit cap; 1 = strict '
           'one-sample loop, more pipelines a slow host at that many samples of extra latency)', low=1,
           high=10, read_only=True),
-    Param('lockstep_timeout_ms', 40.0, 'lockstep: after this long [ms, wall] without an answer the physics '
+    Param('lockstep_timeout_ms', 80.0, 'lockstep: after this long [ms, wall] without an answer the physics '
           'runs one IMU period anyway (a message lost in the host loop); keep below servo_timeout',
           low=5.0, high=1000.0, read_only=True),
     Param('stall_threshold_ms', 20.0, 'a simulation thread this far behind the wall clock was not '
@@ -430,11 +430,11 @@ class SimBoardNode(Node):
                 wall = time.monotonic()
                 # board clock on the wall clock (x rtf); physics held rather than raced to catch up
                 behind = sim0 + (wall - wall0) * rtf - fw.time
-                excused = behind > stall        # this thread was not scheduled: not the host's fault
+                stalled = behind > stall        # this thread was not scheduled
                 hold = fw.lockstep_hold()
                 if behind > 0.0 and (hold or behind > stall):
-                    fw.pause(behind, excuse_host=excused)
-                    if excused:
+                    fw.pause(behind)
+                    if stalled:
                         self.stats_stalled += behind
                     else:
                         self.stats_held += behind

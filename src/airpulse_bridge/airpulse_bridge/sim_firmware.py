@@ -37,17 +37,18 @@ Simulation-only behaviours (a real board has neither; issue 10):
 - Hand launch (``hold_until_armed``, default on): the paper's flights are
   hand-launched, so the simulated robot is held "in the hand" at its initial
   pose (body fixed, the IMU sees gravity only) until the board has been armed
-  and flapping for ``launch_delay`` (1.0 s: the CPG's amplitude ramp), then
+  and flapping for ``launch_delay`` (0.5 s: the CPG amplitude ramp), then
   released. Without it, the several seconds a graph takes to start would drop
   the parked robot from ``initial_altitude`` onto the ground.
 - Board clock vs physics (:meth:`SimFirmware.pause`): the board clock
-  (timestamps, watchdog, host freshness) is the physics time plus
-  ``paused``, the board-clock time during which the physics was held. The
-  node holds the physics (keeping the clock on the wall) when the host is
+  (timestamps, HEARTBEAT and RC cadence) is the physics time plus
+  ``paused``, the board-clock time during which the physics was held; the
+  firmware's timers (servo watchdog, host freshness, launch delay) run on
+  the physics time, the robot's own time. The node holds the physics
+  (keeping the clock on the wall) when the host is
   late (``lockstep``, :meth:`SimFirmware.lockstep_hold`: one IMU period of
   physics per SERVO_CMD while armed) and when its own thread
-  was descheduled (then the host is excused: its deadlines move with the
-  clock). The sensors sample on the physics time, so consecutive IMU samples
+  was descheduled. The sensors sample on the physics time, so consecutive IMU samples
   are always exactly one sample period of physics apart (an estimator with
   ``constant_dt`` = the IMU period integrates them exactly), while their
   timestamps stay on the wall clock that the host's board-clock filter and
@@ -84,7 +85,7 @@ class FirmwareConfig:
     seed: int = 0
     firmware_version: str = FIRMWARE_VERSION
     hold_until_armed: bool = True
-    launch_delay: float = 1.0
+    launch_delay: float = 0.5
     lockstep: bool = False
     lockstep_max_credit: int = 1
 
@@ -150,7 +151,7 @@ class SimFirmware:
         self.cmd_armed = False
         self.cmd_pulses = tuple(self.calibration.neutral_us)
         self.pulses = tuple(self.calibration.neutral_us)
-        self.parked_at: float | None = self.time
+        self.parked_at: float | None = self.physics_time
         self.tripped_at: float | None = None
         self._next_hb = 0.0
         self._next_rc = 0.0
@@ -171,25 +172,16 @@ class SimFirmware:
         """Simulated physics time since boot [s] (what the sensors sample on)."""
         return self.plant.t - self.t0
 
-    def pause(self, duration: float, excuse_host: bool = False) -> None:
+    def pause(self, duration: float) -> None:
         """The board clock runs on by ``duration`` [s] while the physics is held (sim only).
 
-        ``excuse_host``: the hold was the simulator's own fault (its thread was
-        not scheduled), so the host's deadlines (servo watchdog, heartbeat
-        freshness) move with the clock; otherwise (lockstep waiting for the
-        host) the host's silence counts and the watchdog trips as on the board.
+        The firmware's timers (servo watchdog, host freshness, launch) run on
+        the physics time, so a hold is not host silence; HEARTBEAT and RC,
+        due on the board clock, go on.
         """
         if not (duration > 0.0 and math.isfinite(duration)):
             return
         self.paused += duration
-        if excuse_host:
-            if self.last_servo_cmd is not None:
-                self.last_servo_cmd += duration
-            if self.last_host_heartbeat is not None:
-                self.last_host_heartbeat += duration
-            if self._armed_since is not None:
-                self._armed_since += duration
-        self._check_watchdog(self.time)
         self._housekeeping(self.time)
 
     def lockstep_hold(self) -> bool:
@@ -228,7 +220,7 @@ class SimFirmware:
             self.handle(msg)
 
     def handle(self, msg) -> None:
-        now = self.time
+        now = self.physics_time
         self._check_watchdog(now)      # staleness is judged before the new message counts
         if isinstance(msg, proto.Heartbeat):
             if msg.sender != proto.SENDER_HOST:
@@ -293,7 +285,7 @@ class SimFirmware:
 
     def _apply(self) -> None:
         """Arming rule and the pulses it implies (docs/protocol.md, HEARTBEAT)."""
-        now = self.time
+        now = self.physics_time
         was = self.armed
         self.armed = (not self.rc_override and not self.watchdog_tripped and self.host_arm_request
                       and self._host_fresh(now) and self.cmd_armed and self._cmd_fresh(now))
@@ -377,7 +369,7 @@ class SimFirmware:
         c = self.config
         lockstep = c.lockstep
         for _ in range(n):
-            now = self.time
+            now = self.physics_time         # the firmware's timers run on the physics time
             self._check_watchdog(now)
             if lockstep and self.armed:
                 if self._credit < dt - 1e-12:
