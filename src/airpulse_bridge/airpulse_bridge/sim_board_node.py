@@ -72,6 +72,7 @@ from urllib.parse import urlparse
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
+from airpulse_bridge import protocol as proto
 from airpulse_bridge.plant import PlantParams, ServoCalibration
 from airpulse_bridge.sim_firmware import FirmwareConfig, SimFirmware
 from airpulse_msgs.msg import SimGroundTruth
@@ -463,6 +464,8 @@ class SimBoardNode(Node):
                 hold_since = None
                 out = fw.advance(chunk)
                 self.link.send(out)
+                if fw.log:
+                    self._log_firmware()
                 now = fw.time
                 if self.pub_clock is not None:
                     ns = int(round((clock0 + now) * 1e9))
@@ -478,6 +481,17 @@ class SimBoardNode(Node):
         except Exception as exc:  # report, never hang silently
             self.get_logger().error(f'simulation thread stopped: {exc!r}')
             raise
+
+    def _log_firmware(self) -> None:
+        """The board's TEXT lines also in this node's log (the host may be gone: a watchdog trip)."""
+        log = self.get_logger()
+        for level, text in self.fw.log:
+            # one call site per severity (rclpy refuses to change a call site's severity)
+            if level >= proto.LEVEL_WARN:
+                log.warning(f'firmware: {text}')
+            else:
+                log.info(f'firmware: {text}')
+        self.fw.log.clear()
 
     def _publish_truth(self, now: float, clock0: float) -> None:
         s = self.fw.plant.state()

@@ -156,6 +156,7 @@ class SimFirmware:
         self._next_hb = 0.0
         self._next_rc = 0.0
         self._out: list[bytes] = []
+        self.log: list[tuple[int, str]] = []     # (level, text) of every TEXT sent, for the node's log
         self._text(proto.LEVEL_INFO, f'{c.firmware_version} up: imu {c.imu_rate_hz:g} Hz, '
                                      f'servo watchdog {c.servo_timeout * 1e3:g} ms')
         self._apply()
@@ -273,7 +274,8 @@ class SimFirmware:
             return
         reason = None
         if not self._cmd_fresh(now):
-            reason = f'no SERVO_CMD for {self.config.servo_timeout * 1e3:g} ms'
+            age = now - self.last_servo_cmd if self.last_servo_cmd is not None else float('inf')
+            reason = f'no SERVO_CMD for {age * 1e3:.0f} ms'
         elif not self._host_fresh(now):
             reason = f'no host HEARTBEAT for {self.config.host_timeout * 1e3:g} ms'
         if reason is not None:
@@ -353,6 +355,7 @@ class SimFirmware:
 
     def _text(self, level: int, text: str) -> None:
         self.stats.events.append(text)
+        self.log.append((level, text))
         self._send(proto.Text(timestamp_us=self.timestamp_us(), level=level, text=text[:200]))
 
     def heartbeat(self) -> proto.Heartbeat:

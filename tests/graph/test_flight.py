@@ -1,0 +1,245 @@
+"""End-to-end: `airpulse sim` flies the simulated robot closed-loop (issue 10).
+
+Each test runs the real command as a user would (a subprocess of the venv's
+`airpulse`), then reads the bag back with an independent reader (rosbags).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import REPO, allocate_domain_id, graph_env
+
+# a progress line two seconds or more into the armed flight
+FLYING = r't\s+([2-9]|\d\d)\.\d/\d+ s'
+AIRPULSE = str(Path(sys.executable).parent / 'airpulse')
+# extra `airpulse` arguments for every run, e.g. AIRPULSE_E2E_ARGS='--set sim_board.lockstep=false'
+EXTRA_ARGS = shlex.split(os.environ.get('AIRPULSE_E2E_ARGS', ''))
+GRAPH_TOPICS = {
+    '/imu/data_raw', '/imu/mag', '/baro/pressure', '/board/power', '/board/link', '/imu/data',
+    '/attitude', '/control/modulation', '/control/status', '/servo/command', '/cpg/state',
+    '/sim/ground_truth', '/altitude',
+}
+
+
+class Run:
+    """`airpulse ...` as a subprocess whose output can be awaited line by line."""
+
+    def __init__(self, args: list[str], tmp_path: Path, domain_id: int | None = None):
+        self.domain_id = domain_id or allocate_domain_id()
+        self.log_path = tmp_path / f'airpulse-{len(list(tmp_path.glob("airpulse-*.log")))}.log'
+        self._log = open(self.log_path, 'wb')
+        self.proc = subprocess.Popen(
+            [AIRPULSE, *args, *EXTRA_ARGS, '--domain-id', str(self.domain_id)], cwd=tmp_path,
+            env=graph_env(self.domain_id), stdout=self._log, stderr=subprocess.STDOUT,
+            start_new_session=True)
+
+    @property
+    def output(self) -> str:
+        return self.log_path.read_text(errors='replace')
+
+    def wait_for_line(self, pattern: str, timeout: float) -> re.Match:
+        deadline = time.monotonic() + timeout
+        rx = re.compile(pattern)
+        while time.monotonic() < deadline:
+            m = rx.search(self.output)
+            if m:
+                return m
+            if self.proc.poll() is not None:
+                m = rx.search(self.output)
+                if m:
+                    return m
+                raise AssertionError(f'airpulse exited {self.proc.returncode} before {pattern!r}:\n'
+                                     + self.output[-4000:])
+            time.sleep(0.05)
+        raise AssertionError(f'no {pattern!r} within {timeout} s:\n' + self.output[-4000:])
+
+    def pids(self) -> dict[str, int]:
+        return {m.group(1): int(m.group(2)) for m in re.finditer(r'started (\w+) \(pid (\d+)\)', self.output)}
+
+    def wait(self, timeout: float) -> int:
+        try:
+            return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+            raise AssertionError('airpulse did not finish in time:\n' + self.output[-4000:]) from None
+        finally:
+            self._log.close()
+
+
+def read_bag(bag: Path) -> dict[str, list]:
+    """Every message of every topic, via rosbags using the bag's own schemas."""
+    from rosbags.highlevel import AnyReader
+
+    out: dict[str, list] = {}
+    with AnyReader([bag]) as reader:
+        for conn, t, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((t, reader.deserialize(raw, conn.msgtype)))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie is not running
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().split()[2] != 'Z'
+    except FileNotFoundError:
+        return False
+
+
+def summary_of(bag: Path) -> dict:
+    return json.loads((bag / 'report' / 'summary.json').read_text())
+
+
+@pytest.mark.parametrize('channel', ['offset', 'star'])
+def test_pitch_steps_tracked(tmp_path, channel):
+    bag = tmp_path / f'pitch-{channel}'
+    run = Run(['sim', '--duration', '20', '--channel', channel, '--bag', str(bag)], tmp_path)
+    assert run.wait(120) == 0, run.output[-4000:]
+    topics = read_bag(bag)
+    missing = GRAPH_TOPICS - set(topics)
+    assert not missing, f'topics missing from the bag: {missing}'
+    summary = summary_of(bag)
+    assert summary['pitch_rmse_deg'] <= 5.0, summary
+    pngs = list((bag / 'report').glob('*.png'))
+    assert len(pngs) >= 3 and all(p.stat().st_size > 10_000 for p in pngs)
+    # the flight really modulated on the chosen channel
+    mods = [m for _, m in topics['/control/modulation'] if m.armed]
+    key = 'delta_s' if channel == 'offset' else 'a_s'
+    other = 'a_s' if channel == 'offset' else 'delta_s'
+    assert np.ptp([getattr(m, key) for m in mods]) > 0.01
+    assert np.ptp([getattr(m, other) for m in mods]) == 0.0
+
+
+# A turn the P-only yaw loop tracks on both channels: 30 deg at 10 deg/s from 3 s, at the -15 deg pitch of
+# Fig. 5F's last level. (At -34 deg nose-up the differential offset's roll/yaw coupling turns the heading
+# the wrong way first and 90 deg at 20 deg/s saturates delta_d: the ROS-free plant flies that too.)
+TURN = ['--set', 'attitude_controller.turn_pitch_deg=-15.0', '--set', 'attitude_controller.turn_start=3.0',
+        '--set', 'attitude_controller.turn_rate_deg_s=10.0', '--set', 'attitude_controller.turn_duration=3.0']
+
+
+@pytest.mark.parametrize('channel', ['offset', 'star'])
+def test_yaw_turn_tracked(tmp_path, channel):
+    bag = tmp_path / f'turn-{channel}'
+    run = Run(['sim', '--duration', '20', '--channel', channel, '--profile', 'turn', *TURN,
+               '--bag', str(bag)], tmp_path)
+    assert run.wait(120) == 0, run.output[-4000:]
+    topics = read_bag(bag)
+    status = [m for _, m in topics['/control/status'] if m.armed]
+    ref = np.unwrap([m.yaw_reference for m in status])
+    yaw = np.unwrap([m.yaw_feedback for m in status])
+    assert np.ptp(ref) > math.radians(20), 'the turn profile must change the heading reference'
+    half = len(status) // 2  # second half: after the turn has been taken
+    err = np.degrees(np.angle(np.exp(1j * (ref[half:] - yaw[half:]))))
+    assert float(np.sqrt(np.mean(err ** 2))) <= 10.0
+    assert np.sign(yaw[-1] - yaw[0]) == np.sign(ref[-1] - ref[0])
+
+
+def test_swap_to_separately_started_board(tmp_path):
+    """The real-board swap: the same graph, only the bridge's port URL changes."""
+    from airpulse_bringup.graph import free_tcp_port
+
+    port = free_tcp_port()
+    board_domain = allocate_domain_id()
+    board = subprocess.Popen(
+        [AIRPULSE, 'run', 'sim_board', '--ros-args', '--params-file', str(REPO / 'config/sim.yaml'),
+         '-p', f'listen:=tcp://127.0.0.1:{port}'],
+        env=graph_env(board_domain), stdout=open(tmp_path / 'board.log', 'wb'), stderr=subprocess.STDOUT,
+        start_new_session=True)
+    try:
+        bag = tmp_path / 'swap'
+        run = Run(['sim', '--port', f'tcp://127.0.0.1:{port}', '--duration', '20', '--bag', str(bag)],
+                  tmp_path)
+        assert run.wait(120) == 0, run.output[-4000:]
+        assert 'sim_board' not in run.pids()
+        assert summary_of(bag)['pitch_rmse_deg'] <= 5.0
+    finally:
+        os.killpg(board.pid, signal.SIGINT)
+        board.wait(timeout=15)
+
+
+def _first_time(items, predicate):
+    for t, m in items:
+        if predicate(m):
+            return t
+    return None
+
+
+def test_controller_killed_mid_flight(tmp_path):
+    bag = tmp_path / 'kill-controller'
+    run = Run(['sim', '--duration', '30', '--bag', str(bag), '--no-report'], tmp_path)
+    run.wait_for_line(r'armed', 60)
+    run.wait_for_line(FLYING, 30)
+    os.kill(run.pids()['attitude_controller'], signal.SIGKILL)
+    code = run.wait(60)
+    assert code == 3, run.output[-3000:]
+    assert re.search(r'node attitude_controller died', run.output)
+    topics = read_bag(bag)
+    last_mod = max(t for t, _ in topics['/control/modulation'])
+    stale_at = _first_time([(t, m) for t, m in topics['/cpg/state'] if t > last_mod],
+                           lambda m: m.modulation_stale)
+    assert stale_at is not None, 'star_cpg never fell back to the nominal rhythm'
+    assert (stale_at - last_mod) / 1e9 <= 0.2 + 0.02
+    fallback = [m for t, m in topics['/cpg/state'] if t >= stale_at]
+    assert all(m.a_left == 0.0 and m.a_right == 0.0 for m in fallback)
+    assert all(abs(m.delta_left) < 1e-9 and abs(m.delta_right) < 1e-9 for m in fallback[-5:])
+
+
+def test_bridge_killed_board_parks_wings(tmp_path):
+    bag = tmp_path / 'kill-bridge'
+    run = Run(['sim', '--duration', '30', '--bag', str(bag), '--no-report'], tmp_path)
+    run.wait_for_line(r'armed', 60)
+    run.wait_for_line(FLYING, 30)
+    os.kill(run.pids()['board_bridge'], signal.SIGKILL)
+    code = run.wait(60)
+    assert code == 3 and 'node board_bridge died' in run.output, run.output[-3000:]
+    board_log = next(tmp_path.glob('kill-bridge.logs/sim_board.log')).read_text()
+    m = re.search(r'watchdog: no SERVO_CMD for ([0-9.]+) ms', board_log)
+    assert m, board_log[-2000:]
+    assert float(m.group(1)) <= 100.0 + 10.0
+
+
+def test_board_killed_link_lost_controller_disarms(tmp_path):
+    bag = tmp_path / 'kill-board'
+    run = Run(['sim', '--duration', '30', '--bag', str(bag), '--no-report'], tmp_path)
+    run.wait_for_line(r'armed', 60)
+    run.wait_for_line(FLYING, 30)
+    os.kill(run.pids()['sim_board'], signal.SIGKILL)
+    code = run.wait(60)
+    assert code in (3, 4), run.output[-3000:]
+    assert 'link lost' in run.output or 'sim_board died' in run.output
+    topics = read_bag(bag)
+    links = [m for _, m in topics['/board/link']]
+    assert links[-1].connected is False
+    assert [m for _, m in topics['/control/status']][-1].armed is False
+
+
+def test_sigint_stops_everything(tmp_path):
+    bag = tmp_path / 'sigint'
+    run = Run(['sim', '--duration', '60', '--bag', str(bag), '--no-report'], tmp_path)
+    run.wait_for_line(r'armed', 60)
+    pids = run.pids()
+    assert len(pids) == 6
+    os.killpg(run.proc.pid, signal.SIGINT)   # Ctrl-C in a terminal signals the whole group
+    code = run.wait(60)
+    assert code == 130, run.output[-3000:]
+    assert not [n for n, pid in pids.items() if alive(pid)]
+    assert (bag / 'metadata.yaml').is_file()
+    assert read_bag(bag)['/servo/command']
