@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import socket
 import time
 import tty
@@ -128,7 +129,11 @@ def test_tcp_streams_rates_arming_ground_truth_and_watchdog(ros_graph):
         assert g.spin_until(tripped, 5.0)
         trip = next(t for t in host.of(proto.Text) if t.level == proto.LEVEL_WARN and 'watchdog' in t.text)
         assert 'parked' in trip.text
-        assert (trip.timestamp_us - last_board_t) * 1e-6 <= 0.1 + 0.03
+        # the board's own measure (its timers run on the simulated time): parked 100 ms after the last command
+        age_ms = float(re.search(r'no SERVO_CMD for ([0-9.]+) ms', trip.text).group(1))
+        assert 100.0 <= age_ms <= 100.0 + 2.0 + 10.0    # a plant step, the host's 10 ms command period
+        # and on the board clock, which also runs while a loaded machine deschedules the simulator
+        assert (trip.timestamp_us - last_board_t) * 1e-6 <= 0.1 + 0.2
         n = len(truth)
         assert g.spin_until(lambda: (host.pump(), len(truth) > n + 30)[1], 5.0)
         assert all(abs(m.wing_angle[0]) < 0.05 and abs(m.wing_angle[1]) < 0.05 for m in truth[-10:])
