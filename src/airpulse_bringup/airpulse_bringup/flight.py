@@ -299,6 +299,11 @@ def _finish_bag(bag: Path, args, code: int) -> int:
     return code
 
 
+def _raise_interrupt(signum, frame):
+    """SIGTERM ends a flight like Ctrl-C: every node stopped, the bag finalised."""
+    raise KeyboardInterrupt
+
+
 class Flight:
     """One flight: start the graph, arm, fly, stop, whichever process model."""
 
@@ -310,12 +315,12 @@ class Flight:
         self.domain_id = domain_id
         self.simulated = simulated
         self.graph = None
+        self.board_graph: ProcessGraph | None = None
 
     def run(self) -> int:
-        interrupted = threading.Event()
-        previous = signal.signal(signal.SIGTERM, lambda *_: interrupted.set())
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
         try:
-            return self._run(interrupted)
+            return self._run()
         except KeyboardInterrupt:
             print('\nairpulse: interrupted; stopping every node', flush=True)
             return EXIT_INTERRUPTED
@@ -330,9 +335,16 @@ class Flight:
         import rclpy
 
         if self.args.composed:
+            # The simulated board stays a process of its own, as the real board is a
+            # separate computer: the composed model is the host side in one process.
+            if 'sim_board' in self.order:
+                self.board_graph = ProcessGraph(self.run_dir, self.domain_id, self.params_files)
+                node = self.board_graph.start('sim_board')
+                print(f'  started sim_board (pid {node.proc.pid})', flush=True)
             self.graph = ComposedGraph(self.domain_id, self.params_files)
             for exe in self.order:
-                self.graph.start(exe)
+                if exe != 'sim_board':
+                    self.graph.start(exe)
             self.director = _director_class()(context=self.graph.context)
             self.graph.add_node(self.director)
             self.graph.spin_in_background()
@@ -347,7 +359,8 @@ class Flight:
 
     def _dead(self) -> list[str]:
         if self.args.composed:
-            return self.graph.dead()
+            board = [n.name for n in self.board_graph.dead()] if self.board_graph else []
+            return self.graph.dead() + board
         return [n.name for n in self.graph.dead()]
 
     def _check_alive(self):
@@ -362,12 +375,16 @@ class Flight:
                                   EXIT_LINK_LOST)
         if dead:
             details = ''
+            if self.args.composed and self.graph.error is not None:
+                import traceback
+
+                details = ''.join(traceback.format_exception(self.graph.error))
             if not self.args.composed:
                 details = '\n'.join(f'--- last lines of {n} ---\n{self.graph.tail(n)}' for n in dead)
             raise FlightError(f'node {", ".join(dead)} died; flight stopped, wings parked by the board '
                               f'watchdog\n{details}', EXIT_NODE_DIED)
 
-    def _run(self, interrupted: threading.Event) -> int:
+    def _run(self) -> int:
         self._start_graph()
         names = [e for e in self.order]
         if not _wait(lambda: not self.director.missing_nodes(names) or bool(self._dead()), 30):
@@ -389,8 +406,6 @@ class Flight:
         start = time.monotonic()
         try:
             while (t := time.monotonic() - start) < self.args.duration:
-                if interrupted.is_set():
-                    raise KeyboardInterrupt
                 self._check_alive()
                 if self.director.link_lost:
                     self.director.set_armed(False, timeout=1.0)
@@ -422,6 +437,8 @@ class Flight:
             return
         if self.args.composed:
             self.graph.stop_all()
+            if self.board_graph is not None:
+                self.board_graph.stop_all()
             return
         # Flight nodes first (the CPG stops sending, the board watchdog parks the wings),
         # the recorder last so the bag holds the whole flight.

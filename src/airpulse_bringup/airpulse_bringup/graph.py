@@ -207,8 +207,16 @@ def _signal_group(proc: subprocess.Popen, sig) -> None:
             pass
 
 
+# Nodes that take raw (serialized) subscriptions: rclpy 9.1.2's EventsExecutor
+# fails on them ("SystemError: null argument to internal routine"), so in the
+# composed model they spin on their own SingleThreadedExecutor thread of the
+# same process, off the latency-critical flight path.
+RAW_SUBSCRIBERS = {'recorder', 'ground_station'}
+
+
 class ComposedGraph:
-    """All nodes in this process on one ``EventsExecutor`` thread."""
+    """All nodes in this process: the flight path on one ``EventsExecutor`` thread,
+    the raw-subscription tools (recorder, ground station) on a second executor."""
 
     def __init__(self, domain_id: int, params_files: list[Path]):
         import rclpy
@@ -222,39 +230,50 @@ class ComposedGraph:
         for f in params_files:
             args += ['--params-file', str(f)]
         rclpy.init(args=args, context=self.context, domain_id=domain_id)
+        from rclpy.executors import SingleThreadedExecutor
+
         self.executor = EventsExecutor(context=self.context)
+        self.tools_executor = SingleThreadedExecutor(context=self.context)
         self.nodes: dict[str, object] = {}
-        self._thread: threading.Thread | None = None
+        self._threads: list[threading.Thread] = []
         self.error: BaseException | None = None
 
     def start(self, exe: str) -> object:
         # Every AirPulse Node subclass forwards **kwargs to rclpy's Node.
         node = node_class(exe)(context=self.context)
         self.nodes[exe] = node
-        self.executor.add_node(node)
+        (self.tools_executor if exe in RAW_SUBSCRIBERS else self.executor).add_node(node)
         return node
 
     def add_node(self, node) -> None:
         self.executor.add_node(node)
 
     def spin_in_background(self) -> None:
-        def _spin():
-            try:
-                self.executor.spin()
-            except BaseException as exc:  # reported by the flight director
-                self.error = exc
+        # rclpy 9.1.2's EventsExecutor.spin() never fires timers when it runs on a
+        # thread other than the main one; a spin_once loop does, at the same latency.
+        self._stop = threading.Event()
 
-        self._thread = threading.Thread(target=_spin, name='events_executor', daemon=True)
-        self._thread.start()
+        def _spin(executor):
+            try:
+                while not self._stop.is_set() and self.context.ok():
+                    executor.spin_once(timeout_sec=0.1)
+            except BaseException as exc:  # reported by the flight director
+                if not self._stop.is_set():
+                    self.error = exc
+
+        for name, executor in (('events_executor', self.executor), ('tools_executor', self.tools_executor)):
+            thread = threading.Thread(target=_spin, args=(executor,), name=name, daemon=True)
+            thread.start()
+            self._threads.append(thread)
 
     def dead(self) -> list[str]:
-        if self._thread is not None and not self._thread.is_alive() and self.error is not None:
-            return ['composed executor']
-        return []
+        return [t.name for t in self._threads if not t.is_alive()] if self.error is not None else []
 
     def stop_all(self) -> None:
         import rclpy
 
+        if getattr(self, '_stop', None) is not None:
+            self._stop.set()
         for node in reversed(list(self.nodes.values())):
             close = getattr(node, 'close', None)
             if close is not None:
@@ -263,12 +282,13 @@ class ComposedGraph:
                 except Exception:
                     pass
         self.executor.shutdown(timeout_sec=5)
+        self.tools_executor.shutdown(timeout_sec=5)
         for node in self.nodes.values():
             try:
                 node.destroy_node()
             except Exception:
                 pass
         rclpy.try_shutdown(context=self.context)
-        if self._thread is not None:
-            self._thread.join(timeout=5)
+        for thread in self._threads:
+            thread.join(timeout=5)
 
