@@ -14,6 +14,8 @@ import time
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 
 from airpulse_cpg.cpg_node import StarCpgNode
 from airpulse_cpg.servo import LEFT_DEFAULT, RIGHT_DEFAULT
@@ -21,7 +23,17 @@ from airpulse_msgs.msg import CpgState, Modulation, ServoCommand
 from airpulse_ros import COMMAND_QOS, ns_to_stamp, stamp_to_ns
 
 ZETA = math.radians(45.0)
+# The probe records every message: reliable as COMMAND_QOS, but a deep history. With COMMAND_QOS's
+# depth 10 the probe's reader dropped the oldest samples whenever the (shared, single-threaded)
+# executor fell more than 10 messages behind on a loaded machine.
+RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 F = 3.25
+
+
+# Tests that are not about the stale fallback give the node a modulation_timeout well above any stall
+# of this (single) test process on a loaded machine: a stall > 0.2 s is a real timeout for the node
+# and would send it to the nominal rhythm mid-test.
+NO_STALE = {'modulation_timeout': 2.0}
 
 
 class Rig:
@@ -33,8 +45,8 @@ class Rig:
         self.pub = self.probe.create_publisher(Modulation, 'control/modulation', COMMAND_QOS)
         self.cmds: list[ServoCommand] = []
         self.states: list[CpgState] = []
-        self.probe.create_subscription(ServoCommand, 'servo/command', self.cmds.append, COMMAND_QOS)
-        self.probe.create_subscription(CpgState, 'cpg/state', self.states.append, COMMAND_QOS)
+        self.probe.create_subscription(ServoCommand, 'servo/command', self.cmds.append, RECORD_QOS)
+        self.probe.create_subscription(CpgState, 'cpg/state', self.states.append, RECORD_QOS)
         self.sent = 0
         self.last_sent_ns = 0
         assert ctx.spin_until(lambda: self.pub.get_subscription_count() >= 1
@@ -55,90 +67,165 @@ class Rig:
         self.last_sent_ns = now
         return stamp_to_ns(m.source_stamp)
 
-    def pump(self, duration, period=0.01, **mod):
-        """Publish modulation every ``period`` for ``duration`` seconds while spinning."""
-        end = time.monotonic() + duration
-        next_pub = 0.0
-        while time.monotonic() < end:
-            now = time.monotonic()
-            if now >= next_pub:
-                self.modulation(**mod)
-                next_pub = now + period
-            self.ctx.executor.spin_once(timeout_sec=0.002)
+    def pump(self, count, period=0.01, until=None, timeout=None, **mod) -> tuple[int, int]:
+        """Publish ``count`` modulation messages (or fewer: until ``until()`` is true), one every
+        ``period`` s or later, while spinning; then wait until the node's command and state for the
+        last one have arrived (an event, not a sleep).
 
+        Counted, not timed: on a loaded machine the node still gets every step (each advances the
+        rhythm by the node-clock time since the last, clamped to [1/4, 4] periods). Returns the
+        ``source_stamp`` of the first and of the last message sent.
+        """
+        deadline = time.monotonic() + (timeout if timeout is not None else 10.0 + 5.0 * count * period)
+        first = last = None
+        next_pub = 0.0
+        for _ in range(count):
+            while time.monotonic() < next_pub:
+                self.ctx.executor.spin_once(timeout_sec=max(0.0, min(0.002, next_pub - time.monotonic())))
+            assert time.monotonic() < deadline, f'pump: {count} messages not sent in time'
+            if until is not None and first is not None and until():
+                break
+            last = self.modulation(**mod)
+            first = last if first is None else first
+            next_pub = time.monotonic() + period
+            self.ctx.executor.spin_once(timeout_sec=0.0)
+        self.drain(last, max(1.0, deadline - time.monotonic()))
+        return first, last
+
+    def drain(self, source_stamp_ns, timeout=10.0):
+        """Spin until the command reflecting ``source_stamp_ns`` and the state of its step arrived."""
+        def arrived():
+            return (self.cmds and self.states and stamp_to_ns(self.cmds[-1].source_stamp) == source_stamp_ns
+                    and stamp_to_ns(self.states[-1].header.stamp) == stamp_to_ns(self.cmds[-1].header.stamp))
+        assert self.ctx.spin_until(arrived, timeout), 'the command for the last modulation never arrived'
+
+
+H = 0.01                                  # servo period of the default servo_rate_hz = 100 Hz
+
+
+def node_dt(stamps_ns, h=H):
+    """The rhythm time the node integrated per step: node-clock time since the previous step (the
+    stamps), clamped to [h/4, max(4 h, 20 ms)] (cpg_node module docstring)."""
+    return np.clip(np.diff(np.asarray(stamps_ns, dtype=np.int64)) * 1e-9, 0.25 * h, max(4.0 * h, 0.02))
+
+
+def stroke_extremes(tau, ang):
+    """Times of the stroke reversals (tops, bottoms) of the sampled servo angle ``ang`` over rhythm
+    time ``tau``: each sampled extreme refined by the quartic through it and two samples either side
+    (unequal step sizes allowed)."""
+    i = np.arange(2, len(ang) - 2)
+    out = []
+    top = (ang[i] > ang[i - 1]) & (ang[i] >= ang[i + 1])
+    bottom = (ang[i] < ang[i - 1]) & (ang[i] <= ang[i + 1])
+    for sel in (top, bottom):
+        times = []
+        for k in i[sel]:
+            c = np.polyfit(tau[k - 2:k + 3] - tau[k], ang[k - 2:k + 3], 4)
+            r = np.roots(np.polyder(c))
+            r = r[np.isreal(r)].real
+            times.append(tau[k] + r[np.argmin(np.abs(r))])
+        out.append(np.array(times))
+    return out
 
 def test_modulation_step_gives_per_wing_delta_and_a_at_the_servo_output(ros_context):
-    rig = Rig(ros_context)
-    rig.pump(1.0)                                                    # armed, zero modulation: ramp-up
+    rig = Rig(ros_context, **NO_STALE)
+    rig.pump(100)                                                    # armed, zero modulation: ramp-up
     step = {'delta_left': 0.10, 'delta_right': -0.05, 'a_left': 0.25, 'a_right': -0.15}
-    rig.pump(1.0, **step)                                            # settle through rate limits / IIR
+    # settle through the rate limits and the IIR on A (2 Hz: ~1 s of rhythm time, more steps if the
+    # node's steps came closer than a period)
+    rig.pump(1000, until=lambda: abs(rig.states[-1].a_left - 0.25) < 1e-7
+             and abs(rig.states[-1].a_right + 0.15) < 1e-7, **step)
     first = len(rig.cmds)
-    rig.pump(3.1, **step)
+    src_first, src_last = rig.pump(310, **step)
     cmds = rig.cmds[first:]
-    states = rig.states[first:]
-    assert len(cmds) > 200
+    assert len(cmds) >= 310
     assert all(c.armed for c in cmds)
+    assert rig.node.stale_count == 0
     # the applied per-wing values
-    s = states[-1]
+    s = rig.states[-1]
     assert (s.delta_left, s.delta_right) == pytest.approx((0.10, -0.05), abs=1e-9)
     assert (s.a_left, s.a_right) == pytest.approx((0.25, -0.15), abs=1e-6)
     assert s.amplitude == pytest.approx(ZETA) and s.frequency == pytest.approx(F)
     assert not s.modulation_stale and not s.a_clamped
     # ... and what the servos get. Pair each command with the state of the same step (same stamp):
     # angle + zeta sin(omega) = delta exactly (y = delta - zeta sin(omega)); the STAR timing from
-    # the same samples: between steps 0.5 d(omega) - pi f dt = A d(sin omega) (the invariant of
-    # paper appendix Eq. cos_integrated, A constant); and the time the wing spends moving down.
-    by_stamp = {stamp_to_ns(st.header.stamp): st for st in states}
+    # the same samples: per step the invariant 0.5 omega - A sin(omega) advances by exactly pi f dt
+    # (paper appendix Eq. cos_integrated; extended law), dt the node's own step (its stamps, clamped
+    # as documented: a delayed callback on a loaded machine changes dt, never the law); and the time
+    # the wing spends moving down, from the servo angle alone over that rhythm time.
+    by_stamp = {stamp_to_ns(st.header.stamp): st for st in rig.states}
     pairs = [(c, by_stamp[stamp_to_ns(c.header.stamp)]) for c in cmds
              if stamp_to_ns(c.header.stamp) in by_stamp]
-    assert len(pairs) > 200
-    t = np.array([stamp_to_ns(c.header.stamp) for c, _ in pairs]) * 1e-9
+    assert len(pairs) == len(cmds)                                   # a state for every command
+    stamps = [stamp_to_ns(c.header.stamp) for c, _ in pairs]
+    dt = node_dt(stamps)
+    tau = np.concatenate(([0.0], np.cumsum(dt)))
+    f = np.array([st.frequency for _, st in pairs])
     for wing, (delta, a) in enumerate(((0.10, 0.25), (-0.05, -0.15))):
         ang = np.array([c.angle[wing] for c, _ in pairs])
         w = np.array([(st.phase_left, st.phase_right)[wing] for _, st in pairs])
+        a_applied = np.array([(st.a_left, st.a_right)[wing] for _, st in pairs])
         assert np.allclose(ang + ZETA * np.sin(w), delta, atol=1e-9)
-        dt = np.diff(t)
-        ok = (dt < 4.0 * 0.01) & (dt > 0.25 * 0.01)             # steps the node did not clamp
-        lhs = 0.5 * np.diff(w)[ok] - math.pi * F * dt[ok]
-        a_fit = np.dot(np.diff(np.sin(w))[ok], lhs) / np.dot(np.diff(np.sin(w))[ok], np.diff(np.sin(w))[ok])
-        assert a_fit == pytest.approx(a, abs=1e-3)
-        down = np.sum(dt[np.diff(ang) < 0.0]) / np.sum(dt)
-        assert down == pytest.approx(0.5 - 2.0 * a / math.pi, abs=0.05)
-        assert np.ptp(ang) == pytest.approx(2.0 * ZETA, rel=0.05)
+        assert np.allclose(a_applied, a, atol=1e-7)                  # settled
+        invariant = 0.5 * w - a_applied * np.sin(w)
+        assert np.allclose(np.diff(invariant), math.pi * f[1:] * dt, rtol=1e-9, atol=1e-9)
+        # half-stroke durations (paper Methods (ii)): T_down / T = 0.5 - 2A/pi. Reversals located to
+        # well under a step (quartic through 5 samples), whole cycles top to top.
+        tops, bottoms = stroke_extremes(tau, ang)
+        assert len(tops) >= 8
+        bottoms = bottoms[(bottoms > tops[0]) & (bottoms < tops[-1])]
+        assert len(bottoms) == len(tops) - 1                         # alternating reversals
+        down = np.sum(bottoms - tops[:-1]) / (tops[-1] - tops[0])
+        assert down == pytest.approx(0.5 - 2.0 * a / math.pi, abs=0.01)
+        assert (tops[-1] - tops[0]) / (len(tops) - 1) == pytest.approx(1.0 / F, rel=0.01)   # period 1/f
+        assert 2.0 * ZETA * 0.95 <= np.ptp(ang) <= 2.0 * ZETA + 1e-9
     # pulses follow the calibration, angle positive = wing up on both (mirror) servos
     for c in cmds[-20:]:
         assert c.pulse_us[0] == round(LEFT_DEFAULT.neutral_us + LEFT_DEFAULT.us_per_rad * c.angle[0])
         assert c.pulse_us[1] == round(RIGHT_DEFAULT.neutral_us - RIGHT_DEFAULT.us_per_rad * c.angle[1])
-    # slaved: one command per modulation, each carrying that message's source_stamp
+    # slaved: one command per modulation, each carrying that message's source_stamp: every message
+    # of the window reflected, in order; a repeated source_stamp only on a backup-timer step (none
+    # for 2.5 periods, e.g. the test process descheduled)
     seq = [c.sequence for c in cmds]
     assert np.all(np.diff(seq) == 1)
-    src = [stamp_to_ns(c.source_stamp) for c in cmds]
-    assert all(1_000_000 <= v < 1_000_000 + rig.sent for v in src)
-    assert len(set(src)) >= 0.9 * len(src)
+    src = np.array([stamp_to_ns(c.source_stamp) for c in cmds])
+    assert np.all(np.diff(src) >= 0)
+    assert set(range(src_first, src_last + 1)) <= set(src.tolist())
+    assert src[0] >= src_first - 1 and src[-1] == src_last
+    repeated = np.flatnonzero(np.diff(src) == 0) + 1
+    gaps = np.diff(np.array([stamp_to_ns(c.header.stamp) for c in cmds], dtype=np.int64)) * 1e-9
+    assert np.all(gaps[repeated - 1] > 2.5 * H)
 
 
 def test_stale_modulation_falls_back_to_nominal_within_timeout(ros_context):
     rig = Rig(ros_context, modulation_timeout=0.2)
-    rig.pump(1.5, delta_left=0.2, delta_right=0.2, a_left=0.3, a_right=0.3)
+    _, last_src = rig.pump(150, delta_left=0.2, delta_right=0.2, a_left=0.3, a_right=0.3)
     assert not rig.states[-1].modulation_stale
-    last_sent = rig.last_sent_ns
+    stale_before = rig.node.stale_count        # (a > 0.2 s stall of this process is a real timeout)
+    # slaved: the step of the last message is stamped with its receive time (node clock)
+    last_rx = next(stamp_to_ns(c.header.stamp) for c in reversed(rig.cmds)
+                   if stamp_to_ns(c.source_stamp) == last_src)
     n0 = len(rig.states)
-    assert ros_context.spin_until(lambda: any(s.modulation_stale for s in rig.states[n0:]), 3.0)
-    first_stale = next(s for s in rig.states[n0:] if s.modulation_stale)
-    delay = (stamp_to_ns(first_stale.header.stamp) - last_sent) * 1e-9
-    assert 0.2 <= delay <= 0.2 + 0.15        # the timeout plus a backup-timer period (loaded machine slack)
-    assert rig.node.stale_count == 1
+    assert ros_context.spin_until(lambda: any(s.modulation_stale for s in rig.states[n0:]), 5.0)
+    # node clock: fresh up to the timeout, stale on the first step after it (the backup timer keeps
+    # stepping meanwhile, the wings do not freeze)
+    after = [((stamp_to_ns(s.header.stamp) - last_rx) * 1e-9, s.modulation_stale) for s in rig.states[n0:]]
+    first_stale = next(i for i, (_, stale) in enumerate(after) if stale)
+    assert after[first_stale][0] > 0.2
+    assert all(age <= 0.2 for age, _ in after[:first_stale])
+    assert all(stale for _, stale in after[first_stale:])
+    assert rig.node.stale_count == stale_before + 1
     # the rhythm continues (wings not frozen), armed, going to zero modulation at the nominal rhythm
     assert ros_context.spin_until(lambda: abs(rig.states[-1].delta_left) < 1e-9
-                                  and abs(rig.states[-1].a_left) < 1e-6, 3.0)
+                                  and abs(rig.states[-1].a_left) < 1e-6, 5.0)
     s = rig.states[-1]
     assert s.armed and s.modulation_stale
     assert (s.amplitude, s.frequency) == pytest.approx((ZETA, F))
     assert stamp_to_ns(rig.cmds[-1].source_stamp) == 0           # reflects no modulation
-    tail = np.array([c.angle[0] for c in rig.cmds[-60:]])
+    tail = np.array([c.angle[0] for c in rig.cmds[-60:]])       # >= 60 x 25 ms of rhythm: > 1 cycle
     assert np.ptp(tail) > ZETA                                    # still flapping
     # a fresh message ends the fallback
-    rig.pump(0.2)
+    rig.pump(1)
     assert not rig.states[-1].modulation_stale
 
 
@@ -161,29 +248,38 @@ def test_stale_fallback_is_logged(ros_graph):
 
 
 def test_disarmed_parks_the_wings_and_arming_ramps_up(ros_context):
-    rig = Rig(ros_context, park_angle_deg=0.0)
+    rig = Rig(ros_context, park_angle_deg=0.0, **NO_STALE)
     # before any modulation: parked (backup timer), reported stale
     assert ros_context.spin_until(lambda: len(rig.cmds) >= 3, 5.0)
     c = rig.cmds[-1]
     assert not c.armed and list(c.pulse_us) == [1400, 1600] and list(c.angle) == [0.0, 0.0]
     assert rig.states[-1].modulation_stale and not rig.states[-1].armed
-    rig.pump(0.6, delta_left=0.1)
+    rig.pump(60, delta_left=0.1)
     assert rig.cmds[-1].armed
     flapping = np.array([c.angle[0] for c in rig.cmds[-40:]])
     assert np.ptp(flapping) > ZETA
-    # amplitude ramped up from zero after arming (rate limit), not a jump
-    armed = [s for s in rig.states if s.armed]
-    assert armed[0].amplitude < 0.1 * ZETA
-    n0 = len(rig.cmds)
-    rig.pump(0.3, armed=False)
-    parked = rig.cmds[n0 + 1:]
-    assert parked and all(not c.armed and list(c.pulse_us) == [1400, 1600] for c in parked)
-    assert all(not s.armed and s.stroke_left == 0.0 for s in rig.states[n0 + 1:])
+    # amplitude ramped up from zero after arming (rate limit 180 deg/s over the node's step), not a jump
+    k = next(i for i, s in enumerate(rig.states) if s.armed)
+    assert k > 0
+    ramp = np.array([s.amplitude for s in rig.states[k - 1:k + 6]])
+    dt = node_dt([stamp_to_ns(s.header.stamp) for s in rig.states[k - 1:k + 6]])
+    assert ramp[0] == 0.0 and 0.0 < ramp[1] < 0.2 * ZETA
+    assert np.all(np.diff(ramp) > 0.0) and np.all(np.diff(ramp) <= math.pi * dt + 1e-12)
+    disarm_src, _ = rig.pump(30, armed=False)
+    # from the step of the first disarming message on (backup steps included): parked
+    k = next(i for i, c in enumerate(rig.cmds) if stamp_to_ns(c.source_stamp) >= disarm_src)
+    parked = rig.cmds[k:]
+    assert len(parked) >= 30
+    assert all(not c.armed and list(c.pulse_us) == [1400, 1600] for c in parked)
+    parked_stamps = {stamp_to_ns(c.header.stamp) for c in parked}
+    parked_states = [s for s in rig.states if stamp_to_ns(s.header.stamp) in parked_stamps]
+    assert len(parked_states) == len(parked)
+    assert all(not s.armed and s.stroke_left == 0.0 for s in parked_states)
 
 
 def test_a_clamp_reported_and_bad_messages_skipped(ros_context):
-    rig = Rig(ros_context)
-    rig.pump(0.6, a_left=0.49, a_right=-0.2)
+    rig = Rig(ros_context, **NO_STALE)
+    rig.pump(60, a_left=0.49, a_right=-0.2)
     s = rig.states[-1]
     assert s.a_clamped and s.a_left <= 0.45 + 1e-12
     n0 = len(rig.cmds)
@@ -191,7 +287,7 @@ def test_a_clamp_reported_and_bad_messages_skipped(ros_context):
     rig.modulation(frequency=0.0)
     rig.modulation(amplitude=math.inf)
     assert ros_context.spin_until(lambda: rig.node.bad_messages == 3, 5.0)
-    rig.pump(0.2)
+    rig.pump(20)
     for c in rig.cmds[n0:]:
         assert all(math.isfinite(a) for a in c.angle)
     for s in rig.states[n0:]:
@@ -199,22 +295,50 @@ def test_a_clamp_reported_and_bad_messages_skipped(ros_context):
 
 
 def test_timer_mode_steps_on_its_own_at_servo_rate(ros_context):
-    rig = Rig(ros_context, mode='timer', servo_rate_hz=200.0)
-    rig.pump(1.0)
-    cmds = rig.cmds[-100:]
-    dt = np.diff([stamp_to_ns(c.header.stamp) for c in cmds]) * 1e-9
-    # the timer's own rate, not the 100 Hz modulation stream (loose: a loaded 2-core machine
-    # delays timer callbacks; the rhythm itself is checked exactly below)
-    assert np.median(dt) == pytest.approx(1.0 / 200.0, rel=0.45)
+    # Driven by a simulated /clock (use_sim_time), so the timer's rate is exact and independent of
+    # how busy the machine is: the clock advances 1 ms at a time, modulation comes every 10 ms.
+    rig = Rig(ros_context, mode='timer', servo_rate_hz=200.0, use_sim_time=True)
+    clock = rig.probe.create_publisher(Clock, '/clock', 10)
+    assert ros_context.spin_until(lambda: clock.get_subscription_count() >= 1, 10.0), 'discovery /clock'
+
+    def set_clock(t_ns):
+        for _ in range(5):                       # /clock is best effort: re-send if one was lost
+            clock.publish(Clock(clock=ns_to_stamp(t_ns)))
+            if ros_context.spin_until(lambda: rig.node.get_clock().now().nanoseconds == t_ns, 2.0):
+                return
+        raise AssertionError(f'the node clock never reached {t_ns} ns')
+
+    t0 = 1000 * 10**9
+    t = t0
+    set_clock(t)
+    sent = []
+    for k in range(1, 401):
+        t += 1_000_000
+        set_clock(t)
+        if k % 10 == 0:
+            sent.append(rig.modulation())
+        if k % 5 == 0:                           # a tick is due: wait for its command (an event)
+            ticked = ros_context.spin_until(
+                lambda due=t: rig.cmds and stamp_to_ns(rig.cmds[-1].header.stamp) >= due, 5.0)
+            assert ticked, f'no tick at {t} ns'
+    assert ros_context.spin_until(lambda: len(rig.states) == len(rig.cmds), 5.0)
+    cmds = [c for c in rig.cmds if stamp_to_ns(c.header.stamp) > t0 + 20_000_000]
+    stamps = np.array([stamp_to_ns(c.header.stamp) for c in cmds], dtype=np.int64)
+    # the timer's own rate, not the 100 Hz modulation stream: a step every 5 ms of node time exactly,
+    # two steps per modulation message (each carries the latest one's source_stamp)
+    assert len(cmds) >= 70
+    assert np.all(stamps % 5_000_000 == 0) and np.all(np.diff(stamps) == 5_000_000)
     assert np.all(np.diff([c.sequence for c in cmds]) == 1)
-    # each tick advances the rhythm by the node-clock time since the last step (clamped to
-    # [1/4, 4] periods): with A = 0 the phase advances 2 pi f per second of the steps' own stamps
-    states = rig.states[-100:]
+    src = [stamp_to_ns(c.source_stamp) for c in cmds]
+    assert set(src) <= set(sent)
+    counts = np.unique(src, return_counts=True)[1]
+    assert np.all(counts[1:-1] == 2)
+    # each tick advances the rhythm by the node-clock time since the last step: with A = 0 the phase
+    # advances 2 pi f per second of the steps' own stamps
+    states = [s for s in rig.states if stamp_to_ns(s.header.stamp) > t0 + 20_000_000]
     assert all(s.armed for s in states)
-    t = np.array([stamp_to_ns(s.header.stamp) for s in states]) * 1e-9
-    dt = np.clip(np.diff(t), 0.25 / 200.0, 4.0 / 200.0)
-    dphase = states[-1].phase_left - states[0].phase_left
-    assert dphase == pytest.approx(2.0 * math.pi * F * dt.sum(), rel=1e-6)
+    dphase = np.diff([s.phase_left for s in states])
+    assert np.allclose(dphase, 2.0 * math.pi * F * 0.005, rtol=1e-9)
 
 
 def test_bad_parameter_refused_at_startup(ros_graph):
