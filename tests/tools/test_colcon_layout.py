@@ -17,6 +17,11 @@ EXECUTABLES = {
     'airpulse_bringup': ['recorder', 'ground_station', 'airpulse'],
 }
 
+# The module fixture runs a whole `colcon build` (cmake + rosidl for airpulse_msgs): 85 s on an idle
+# 2-core machine, several minutes on a loaded one. pytest-timeout counts fixture setup against the
+# first test, so the suite-wide 300 s would cut the build off; allow the build's own 600 s bound.
+pytestmark = pytest.mark.timeout(900)
+
 
 @pytest.fixture(scope='module')
 def colcon_install(tmp_path_factory):
