@@ -16,11 +16,14 @@ import time
 
 import pytest
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_srvs.srv import SetBool
 
 from airpulse_controller.controller_node import AttitudeControllerNode
 from airpulse_msgs.msg import AttitudeEstimate, ControllerStatus, Modulation
 from airpulse_ros import COMMAND_QOS, ns_to_stamp, stamp_to_ns
+
+RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 DEG = math.pi / 180.0
 
@@ -39,8 +42,10 @@ class Rig:
         self.pub = self.probe.create_publisher(AttitudeEstimate, 'attitude', COMMAND_QOS)
         self.mods: list[Modulation] = []
         self.status: list[ControllerStatus] = []
-        self.probe.create_subscription(Modulation, 'control/modulation', self.mods.append, COMMAND_QOS)
-        self.probe.create_subscription(ControllerStatus, 'control/status', self.status.append, COMMAND_QOS)
+        # record every output: reliable as COMMAND_QOS but a deep history (with depth 10 the probe's
+        # reader drops the oldest samples when the shared executor falls behind on a loaded machine)
+        self.probe.create_subscription(Modulation, 'control/modulation', self.mods.append, RECORD_QOS)
+        self.probe.create_subscription(ControllerStatus, 'control/status', self.status.append, RECORD_QOS)
         self.arm_client = self.probe.create_client(SetBool, 'arm')
         self.sent: list[int] = []
         assert ctx.spin_until(lambda: self.pub.get_subscription_count() >= 1

@@ -6,6 +6,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 
 from airpulse_estimator.estimator_node import EstimatorNode
@@ -13,6 +14,8 @@ from airpulse_estimator.madgwick import euler_to_quat, quat_rotate, quat_to_eule
 from airpulse_msgs.msg import AttitudeEstimate, CpgState
 from airpulse_ros import COMMAND_QOS, SENSOR_QOS, ns_to_stamp
 
+RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+RECORD_SENSOR_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
 G = 9.80665
 T0_NS = 1_700_000_000 * 10**9
 
@@ -36,10 +39,12 @@ class Harness:
         self.cpg_pub = self.probe.create_publisher(CpgState, 'cpg/state', COMMAND_QOS)
         self.baro_pub = self.probe.create_publisher(FluidPressure, 'baro/pressure', SENSOR_QOS)
         self.att, self.imu, self.alt, self.diag = [], [], [], []
-        self.probe.create_subscription(AttitudeEstimate, 'attitude', self.att.append, COMMAND_QOS)
-        self.probe.create_subscription(Imu, 'imu/data', self.imu.append, SENSOR_QOS)
-        self.probe.create_subscription(PointStamped, 'altitude', self.alt.append, SENSOR_QOS)
-        self.probe.create_subscription(DiagnosticArray, 'diagnostics', self.diag.append, COMMAND_QOS)
+        # record every output: each topic's reliability, but a deep history (a depth-10 or sensor-data
+        # depth-5 reader drops the oldest samples when the shared executor falls behind under load)
+        self.probe.create_subscription(AttitudeEstimate, 'attitude', self.att.append, RECORD_QOS)
+        self.probe.create_subscription(Imu, 'imu/data', self.imu.append, RECORD_SENSOR_QOS)
+        self.probe.create_subscription(PointStamped, 'altitude', self.alt.append, RECORD_SENSOR_QOS)
+        self.probe.create_subscription(DiagnosticArray, 'diagnostics', self.diag.append, RECORD_QOS)
         assert ros.spin_until(lambda: all(
             p.get_subscription_count() >= 1 for p in (self.imu_pub, self.cpg_pub, self.baro_pub))
             and self.node.pub_att.get_subscription_count() >= 1
