@@ -171,7 +171,7 @@ class ProcessGraph:
         return node.proc.returncode
 
     def stop_all(self, order: list[str] | None = None, timeout: float = 10.0) -> dict[str, int | None]:
-        names = order or list(reversed(list(self.nodes)))
+        names = [n for n in (order or reversed(list(self.nodes))) if n in self.nodes]
         names += [n for n in self.nodes if n not in names]
         for name in names:   # signal all first, then wait: shutdown in parallel
             node = self.nodes[name]

@@ -90,5 +90,5 @@ def main(argv: list[str]) -> int:
         else:
             table.add_row(model, f'{rate} Hz', mode, str(r['n']), f'{r["p50"]:.2f}', f'{r["p99"]:.2f}',
                           f'{r["max"]:.2f}', f'{100 * r["loss"]:.2f} %', target)
-    Console().print(table)
+    Console(width=150).print(table)
     return 0

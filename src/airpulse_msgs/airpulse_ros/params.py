@@ -106,6 +106,7 @@ def declare_parameters(node, params: Sequence[Param]) -> dict[str, Any]:
     by_name = {p.name: p for p in params}
     values: dict[str, Any] = {}
     for p in params:
+        _coerce_integer_override(node, p)
         try:
             node.declare_parameter(p.name, p.default, p.descriptor())
         except Exception as exc:  # rclpy: InvalidParameterValueException et al.
@@ -131,6 +132,24 @@ def declare_parameters(node, params: Sequence[Param]) -> dict[str, Any]:
 
     node.add_on_set_parameters_callback(_on_set)
     return values
+
+
+def _coerce_integer_override(node, p: Param) -> None:
+    """A person typing ``servo_rate_hz:=1000`` means 1000.0: accept an integer
+    (or integer list) given for a floating-point parameter instead of refusing it
+    as the wrong type."""
+    overrides = getattr(node, '_parameter_overrides', None)
+    if not overrides or p.name not in overrides:
+        return
+    from rclpy.parameter import Parameter
+
+    given = overrides[p.name].value
+    if isinstance(p.default, float) and isinstance(given, int) and not isinstance(given, bool):
+        overrides[p.name] = Parameter(p.name, Parameter.Type.DOUBLE, float(given))
+    elif (isinstance(p.default, (list, tuple)) and p.default and isinstance(p.default[0], float)
+          and isinstance(given, (list, tuple)) and given
+          and all(isinstance(v, int) and not isinstance(v, bool) for v in given)):
+        overrides[p.name] = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in given])
 
 
 def _override_value(node, name: str) -> Any:
