@@ -12,7 +12,7 @@ import tty
 
 import pytest
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 
 from airpulse_bridge import protocol as p
@@ -183,6 +183,10 @@ def make_bridge(ctx, url, tmp_path, **extra):
 
 # best effort like SENSOR_QOS, but deep enough that a burst of test frames is not overwritten
 SENSOR_SUB = QoSProfile(depth=200, reliability=ReliabilityPolicy.BEST_EFFORT)
+# latched like STATE_QOS, but every status kept (the change-of-state one is checked, and a depth-1
+# reader lets a later periodic status overwrite it when the probe falls behind)
+LINK_SUB = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class Probe:
@@ -195,7 +199,7 @@ class Probe:
         self.baro: list[FluidPressure] = []
         self.power: list[PowerStatus] = []
         self.rc: list[RcStatus] = []
-        n.create_subscription(LinkStatus, 'board/link', self.link.append, STATE_QOS)
+        n.create_subscription(LinkStatus, 'board/link', self.link.append, LINK_SUB)
         n.create_subscription(Imu, 'imu/data_raw', self.imu.append, SENSOR_SUB)
         n.create_subscription(MagneticField, 'imu/mag', self.mag.append, SENSOR_SUB)
         n.create_subscription(FluidPressure, 'baro/pressure', self.baro.append, SENSOR_SUB)
@@ -288,9 +292,13 @@ def test_bridge_end_to_end_with_reconnect(ros_context, tmp_path, kind):
         assert ctx.spin_until(lambda: not probe.link[-1].connected, 3)
         port = make_port(kind, tmp_path, port)
         board = FakeBoard(port, heartbeats=True, uptime_ms=0)
-        t_back = time.monotonic()
-        assert ctx.spin_until(probe.connected, 2)
-        assert time.monotonic() - t_back < 1.0
+        t_back = node.get_clock().now().nanoseconds
+        n_status = len(probe.link)
+        assert ctx.spin_until(probe.connected, 10)
+        # within 1 s of the return by the node's own clock (the status is stamped when published,
+        # at once on the change): the probe's delivery and this process's scheduling do not count
+        back = next(st for st in probe.link[n_status:] if st.connected)
+        assert (stamp_to_ns(back.header.stamp) - t_back) * 1e-9 < 1.0
         assert probe.link[-1].reconnects == 1
         board.send(p.Imu(5_000, (1.0, 2.0, 3.0), (0.5, 0.25, 0.125), 20.0))
         assert ctx.spin_until(lambda: len(probe.imu) == 12, 3)
@@ -312,10 +320,12 @@ def test_board_declared_lost_after_timeout(ros_context, tmp_path):
     try:
         assert ctx.spin_until(probe.connected, 10)
         board.heartbeats = False
-        t0 = time.monotonic()
-        assert ctx.spin_until(lambda: not probe.link[-1].connected, 3)
-        assert 0.2 < time.monotonic() - t0 < 1.0
-        assert probe.link[-1].heartbeat_age >= 0.3
+        n_status = len(probe.link)
+        assert ctx.spin_until(lambda: not probe.link[-1].connected, 5)
+        # the node's own measure, in the status it publishes at once on the change: lost after the
+        # timeout, at the next watch tick (0.075 s) give or take a stalled timer, not seconds later
+        lost = next(st for st in probe.link[n_status:] if not st.connected)
+        assert 0.3 <= lost.heartbeat_age < 1.0
         assert node.link.is_open  # the port itself is still fine
         board.heartbeats = True
         assert ctx.spin_until(probe.connected, 2)
