@@ -135,3 +135,92 @@ def test_pulses_clamped_to_hard_limits_and_garbage_survived():
     host.run(0.3, pulses=(100, 3000))
     assert fw.armed and fw.pulses == (500.0, 2500.0)
     assert fw.decoder.stats.rejected >= 1
+
+
+# -- simulation-only behaviours: hand launch, lockstep, board clock vs physics ---------------------------
+
+def _flap(host, duration, armed=True):
+    """Host at 100 Hz commanding the nominal-ish rhythm (sin, 45 deg)."""
+    for k in range(int(round(duration / 0.01))):
+        if k % 20 == 0:
+            host.heartbeat(armed)
+        y = -0.785 * np.sin(2 * np.pi * 3.25 * (host.seq * 0.01))
+        host.servo((1400.0 + 896 * y, 1600.0 - 896 * y), armed)
+        host.msgs += host.dec.feed(host.fw.advance(0.01))
+
+
+def test_hand_launch_holds_the_robot_until_armed_and_flapping_then_releases_it():
+    fw = SimFirmware(config=FirmwareConfig(launch_delay=0.5))
+    host = Host(fw)
+    z0 = fw.plant.pos[2]
+    host.run(2.0, send_servo=False)                  # a graph starting up: wings parked, nobody armed
+    assert fw.held and fw.plant.pos[2] == z0 and fw.plant.vel == (0.0, 0.0, 0.0)
+    acc = np.array([m.accel for m in host.of(proto.Imu)[-50:]])
+    # held still: the IMU feels gravity only (|f| = g within noise), tilted by the initial -20 deg pitch
+    assert np.allclose(np.linalg.norm(acc, axis=1), 9.81, atol=0.3)
+    assert np.mean(acc[:, 0]) == pytest.approx(-9.81 * np.sin(np.radians(-20.0)), abs=0.3)
+    _flap(host, 0.4)
+    assert fw.held and fw.plant.pos[2] == z0         # armed and flapping, still in the hand
+    _flap(host, 0.3)
+    assert not fw.held and fw.released_at == pytest.approx(2.0 + 0.5, abs=0.03)
+    assert any('launched' in t.text for t in host.of(proto.Text))
+    _flap(host, 1.0)
+    assert fw.plant.pos != (0.0, 0.0, z0) and max(abs(w) for w in fw.plant.omega) > 0.1   # flying
+
+
+def test_lockstep_one_imu_period_of_physics_per_servo_cmd():
+    fw = SimFirmware(config=FirmwareConfig(lockstep=True, lockstep_max_credit=2, launch_delay=0.0))
+    host = Host(fw)
+    host.run(0.2)                                    # arms
+    assert fw.armed
+    t = fw.physics_time
+    for _ in range(20):                              # the host is late: no SERVO_CMD, the physics waits
+        fw.advance(0.01)
+    assert fw.lockstep_hold() and fw.physics_time <= t + 0.02 + 1e-9   # at most the credit cap ran on
+    held = fw.physics_time
+    host.servo()
+    n_imu = sum(isinstance(m, proto.Imu) for m in host.dec.feed(fw.advance(0.05)))
+    assert fw.physics_time == pytest.approx(held + 0.01, abs=1e-9)    # one command: one IMU period
+    assert n_imu == 1 and fw.lockstep_hold()
+    # a host answering every sample: the physics runs one period per command, all samples one period apart
+    t = fw.physics_time
+    for _ in range(100):
+        host.heartbeat()
+        host.servo()
+        host.msgs += host.dec.feed(fw.advance(0.01))
+    assert fw.physics_time == pytest.approx(t + 1.0, abs=0.021)
+    assert fw.armed and not fw.watchdog_tripped
+
+
+def test_lockstep_hold_is_not_host_silence_but_a_dead_host_still_trips_the_watchdog():
+    fw = SimFirmware(config=FirmwareConfig(lockstep=True, launch_delay=0.0))
+    host = Host(fw)
+    host.run(0.2)
+    last = fw.physics_time
+    for _ in range(50):                              # 0.5 s of board clock with the physics held
+        fw.pause(0.01)
+        host.msgs += host.dec.feed(fw.advance(0.01))
+    assert fw.armed and not fw.watchdog_tripped     # the robot's own time did not pass
+    assert fw.time == pytest.approx(fw.physics_time + 0.5, abs=1e-9)
+    hb = [m for m in host.of(proto.Heartbeat) if m.sender == proto.SENDER_BOARD]
+    assert hb[-1].uptime_ms >= int((fw.physics_time + 0.4) * 1e3)   # heartbeats go on, on the board clock
+    while not fw.watchdog_tripped:                   # the host is dead: the node grants periods
+        fw.grant()
+        host.msgs += host.dec.feed(fw.advance(0.01))
+        assert fw.physics_time < last + 0.2
+    trip = [e for e in fw.stats.events if 'watchdog' in e][-1]
+    assert 'no SERVO_CMD for 100 ms' in trip and not fw.armed
+    assert fw.physics_time - last == pytest.approx(0.1, abs=0.011)
+
+
+def test_pause_moves_the_stamps_not_the_physics_imu_samples_stay_one_period_apart():
+    fw = SimFirmware()
+    host = Host(fw)
+    host.run(0.5)
+    fw.pause(0.25)
+    host.run(0.5)
+    imu = host.of(proto.Imu)
+    dt = np.diff([m.timestamp_us for m in imu]) * 1e-6
+    assert np.sum(dt > 0.2) == 1 and dt.max() == pytest.approx(0.26, abs=0.003)   # the one jump
+    assert np.allclose(dt[dt < 0.2], 0.01, atol=1e-5)
+    assert len(imu) == pytest.approx(100, abs=1)     # 1 s of physics, 100 samples
