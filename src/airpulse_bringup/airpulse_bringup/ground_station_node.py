@@ -43,16 +43,7 @@ from rich.console import Console
 from rich.text import Text
 
 from airpulse_ros import run_node
-from airpulse_ros.params import Param, declare_parameters
-
-
-def _valid_regex(value: str) -> str | None:
-    try:
-        re.compile(value)
-    except re.error as exc:
-        return f'a valid Python regular expression ({exc})'
-    return None
-
+from airpulse_ros.params import Param, declare_parameters, regex_problem
 
 PARAMS = [
     Param('host', '127.0.0.1', 'address the Foxglove WebSocket server binds (loopback by default)',
@@ -60,9 +51,9 @@ PARAMS = [
     Param('port', 8765, 'TCP port of the Foxglove WebSocket server (0: any free port)', low=0, high=65535,
           read_only=True),
     Param('include_regex', '.*', 'relay only topics whose full name matches this regex (re.search)',
-          validate=_valid_regex, read_only=True),
+          validate=regex_problem, read_only=True),
     Param('exclude_regex', '', 'never relay topics whose full name matches this regex ("" = none)',
-          validate=_valid_regex, read_only=True),
+          validate=regex_problem, read_only=True),
     Param('discovery_period', 1.0, 'period of the graph scan that picks up new topics [s]',
           low=0.05, high=60.0, read_only=True),
     Param('status_line', True, 'print the one-line terminal status (rich)'),

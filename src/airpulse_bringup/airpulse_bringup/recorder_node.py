@@ -41,26 +41,19 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from airpulse_bringup import msgdefs
 from airpulse_bringup.bag import BagWriter
 from airpulse_ros import run_node
-from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
+from airpulse_ros.params import Param, ParameterRangeError, declare_parameters, regex_problem
 
 COMPRESSIONS = ('zstd', 'lz4', 'none')
 
-
-def _regex_problem(value: str) -> str | None:
-    try:
-        re.compile(value)
-    except re.error as exc:
-        return f'a valid Python regular expression ({exc})'
-    return None
 
 
 PARAMS = [
     Param('bag', '', 'output bag directory; empty: bags/rosbag2_<UTC date-time> in the working directory',
           read_only=True),
     Param('include_regex', '', 'record topics whose name matches (re.search); with `topics`: either',
-          read_only=True, validate=_regex_problem),
+          read_only=True, validate=regex_problem),
     Param('exclude_regex', '', 'never record topics whose name matches (re.search), e.g. "^/rosout$"',
-          read_only=True, validate=_regex_problem),
+          read_only=True, validate=regex_problem),
     Param('include_hidden', False, 'also record hidden topics (a name part starting with "_")',
           read_only=True),
     Param('split_size_mb', 0.0, 'start a new .mcap file at this size [MB]; 0: never', low=0.0, high=1e6,

@@ -12,6 +12,7 @@ the same check for choices and custom validators through an
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,6 +23,15 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+
+
+def regex_problem(value: str) -> str | None:
+    """Validator for regex parameters: None if ``value`` compiles, else the allowed range in words."""
+    try:
+        re.compile(value)
+    except re.error as exc:
+        return f'a valid Python regular expression ({exc})'
+    return None
 
 
 class ParameterRangeError(ValueError):
