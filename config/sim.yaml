@@ -72,7 +72,8 @@ attitude_controller:
     a0: 0.0
     amplitude_deg: 45.0
     frequency: 3.25
-    estimate_timeout: 0.05
+    estimate_timeout: 0.2              # 50 ms on the real board (esp32.yaml); the simulated graph shares
+                                      # a laptop CPU, whose scheduling stalls exceed 50 ms under load
     auto_arm: false
     reference: profile                # profile | topic | fixed
     profile: step                     # the paper's Fig. 5F pitch steps

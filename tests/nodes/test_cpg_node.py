@@ -103,9 +103,13 @@ class Rig:
 H = 0.01                                  # servo period of the default servo_rate_hz = 100 Hz
 
 
-def node_dt(stamps_ns, h=H):
-    """The rhythm time the node integrated per step: node-clock time since the previous step (the
-    stamps), clamped to [h/4, max(4 h, 20 ms)] (cpg_node module docstring)."""
+def node_dt(stamps_ns, h=H, slaved=True):
+    """The rhythm time the node integrated per step. Slaved (default mode, armed and fresh): one
+    servo period h per modulation message, as the board's single loop, whatever the host's
+    scheduling. Timer mode and the stale/disarmed backup: node-clock time since the previous step
+    (the stamps), clamped to [h/4, max(4 h, 20 ms)] (cpg_node module docstring)."""
+    if slaved:
+        return np.full(len(stamps_ns) - 1, h)
     return np.clip(np.diff(np.asarray(stamps_ns, dtype=np.int64)) * 1e-9, 0.25 * h, max(4.0 * h, 0.02))
 
 

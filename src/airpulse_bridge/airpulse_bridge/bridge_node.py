@@ -99,9 +99,6 @@ PARAMS = [
           read_only=True),
 ]
 
-_TEXT_LEVELS = ((proto.LEVEL_FATAL, 'fatal'), (proto.LEVEL_ERROR, 'error'), (proto.LEVEL_WARN, 'warning'),
-                (proto.LEVEL_INFO, 'info'), (0, 'debug'))
-
 
 def _diag3(stddev: float) -> list[float]:
     v = stddev * stddev
@@ -323,11 +320,18 @@ class BoardBridge(Node):
                                                         if m.rc_override else 'released'))
 
     def _log_text(self, m: proto.Text) -> None:
-        log = self.get_logger()
-        for level, name in _TEXT_LEVELS:
-            if m.level >= level:
-                getattr(log, name)(f'board: {m.text}')
-                return
+        # one call site per severity: rclpy refuses a severity change at one call site
+        log, text = self.get_logger(), f'board: {m.text}'
+        if m.level >= proto.LEVEL_FATAL:
+            log.fatal(text)
+        elif m.level >= proto.LEVEL_ERROR:
+            log.error(text)
+        elif m.level >= proto.LEVEL_WARN:
+            log.warning(text)
+        elif m.level >= proto.LEVEL_INFO:
+            log.info(text)
+        else:
+            log.debug(text)
 
     # ------------------------------------------------------------------ executor side
     def _on_servo(self, msg: ServoCommand) -> None:

@@ -120,7 +120,7 @@ def _spin_director(context):
     executor.add_node(director)
     thread = threading.Thread(target=_spin_quietly, args=(executor,), daemon=True)
     thread.start()
-    return director, executor
+    return director, executor, thread
 
 
 def _spin_quietly(executor):
@@ -328,8 +328,14 @@ class Flight:
             print(f'airpulse: {exc}', file=sys.stderr, flush=True)
             return exc.code
         finally:
-            self._shutdown()
-            signal.signal(signal.SIGTERM, previous)
+            # a second Ctrl-C (or a SIGINT forwarded by a wrapper) must not cut the shutdown
+            # short: stopping is bounded anyway (SIGINT, then SIGKILL after a timeout)
+            previous_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                self._shutdown()
+            finally:
+                signal.signal(signal.SIGINT, previous_int)
+                signal.signal(signal.SIGTERM, previous)
 
     def _start_graph(self):
         import rclpy
@@ -355,7 +361,7 @@ class Flight:
                 print(f'  started {exe} (pid {node.proc.pid})', flush=True)
             self.context = rclpy.Context()
             rclpy.init(context=self.context, domain_id=self.domain_id)
-            self.director, self.director_executor = _spin_director(self.context)
+            self.director, self.director_executor, self.director_thread = _spin_director(self.context)
 
     def _dead(self) -> list[str]:
         if self.args.composed:
@@ -374,6 +380,10 @@ class Flight:
                 raise FlightError('board link lost (sim_board died); controller disarmed, flight stopped',
                                   EXIT_LINK_LOST)
         if dead:
+            # leave the rest of the graph a moment to react as it would in the air (the CPG
+            # falls back to the nominal rhythm, the board watchdog parks the wings) before
+            # the flight is ended
+            time.sleep(1.0)
             details = ''
             if self.args.composed and self.graph.error is not None:
                 import traceback
@@ -398,7 +408,15 @@ class Flight:
             raise FlightError(f'refusing to arm: no board heartbeat on {self._port()} within '
                               f'{connect_timeout:.0f} s', EXIT_NO_BOARD)
         self._check_alive()
-        ok, message = self.director.set_armed(True)
+        # the controller refuses to arm until it has a fresh estimate (failsafe 'no estimate'
+        # or 'stale' right after start-up): ask again until it accepts, bounded
+        deadline = time.monotonic() + 15.0
+        while True:
+            self._check_alive()
+            ok, message = self.director.set_armed(True)
+            if ok or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
         if not ok:
             raise FlightError(f'arming refused: {message}', 1)
         print(f'armed ({message or "ok"}); flying for {self.args.duration:.0f} s', flush=True)
@@ -444,13 +462,14 @@ class Flight:
         # the recorder last so the bag holds the whole flight.
         stop_order = [n for n in reversed(self.order) if n != 'recorder']
         codes = self.graph.stop_all(stop_order + ['recorder'])
+        import rclpy
+
         try:
             self.director_executor.shutdown(timeout_sec=2)
+            self.director_thread.join(timeout=5)
             self.director.destroy_node()
         except Exception:
             pass
-        import rclpy
-
         rclpy.try_shutdown(context=self.context)
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130, None)}
         if bad:

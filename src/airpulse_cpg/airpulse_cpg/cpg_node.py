@@ -21,15 +21,16 @@ Topics
 Modes (``mode``, read-only)
 - ``slaved`` (default): one servo step per received modulation message, computed and published in
   its callback: the lowest modulation-to-servo latency, and the board's single 100 Hz loop
-  (estimator, controller, CPG in one tick). ``servo_rate_hz`` is then the expected modulation rate;
-  a modulation stream at another rate (the controller's 40 Hz failsafe stream, say) still keeps
-  the rhythm's frequency right (see below). A backup timer at
-  ``min(servo_rate_hz, 200)`` Hz fills in steps when no message came for 2.5 periods, so the
-  wings never freeze mid-stroke, and runs the stale fallback.
+  (estimator, controller, CPG in one tick). Each message advances the rhythm by exactly one servo
+  period 1/``servo_rate_hz``, which must therefore equal the modulation (IMU) rate: the rhythm
+  follows the sample clock the modulation stream carries, not host scheduling. While the stream
+  is stale or disarmed, a backup timer at ``min(servo_rate_hz, 200)`` Hz steps instead (by node-clock
+  time, below) when no message came for 2.5 periods, so the wings never freeze mid-stroke, and
+  runs the stale fallback.
 - ``timer``: own timer at ``servo_rate_hz``, one step per tick using the latest modulation (adds up
   to one servo period of latency).
 
-In both modes a step advances the rhythm by the node-clock time since the previous step, clamped
+Timer mode and the backup timer advance the rhythm by the node-clock time since the previous step, clamped
 to [0.25 servo periods, max(4 servo periods, 20 ms)]: late or missed ticks (a loaded machine) do
 not slow the rhythm, and the exact phase integration of :class:`airpulse_cpg.star.StarOscillator`
 makes the step size free.
@@ -216,7 +217,9 @@ class StarCpgNode(Node):
             self.cpg.set(delta_left=msg.delta_left, delta_right=msg.delta_right, a_left=msg.a_left,
                          a_right=msg.a_right, amplitude_rad=msg.amplitude, frequency_hz=msg.frequency)
         if self.mode == 'slaved':
-            self._step(now, self._measured_dt(now))
+            # one fixed servo period per modulation, as the board's single 100 Hz loop: the
+            # rhythm follows the IMU sample clock the modulation carries, not host scheduling
+            self._step(now, self._h)
 
     def _set_armed(self, armed: bool) -> None:
         if armed and not self.armed:
@@ -262,8 +265,10 @@ class StarCpgNode(Node):
                 self._apply_nominal()
         if self.mode == 'timer':
             self._step(now, self._measured_dt(now))
-        elif self._last_step_ns is None or now - self._last_step_ns > 2.5 * self._h * 1e9:
-            self._step(now, self._measured_dt(now))
+        elif self.stale or not self.armed:
+            # no modulation stream to follow: keep the rhythm (or the parked wings) going
+            if self._last_step_ns is None or now - self._last_step_ns > 2.5 * self._h * 1e9:
+                self._step(now, self._measured_dt(now))
 
     # -- output -------------------------------------------------------------------------------------
     def _step(self, now: int, dt: float) -> None:
