@@ -16,7 +16,7 @@ sim_board:
     rc_override: false                # simulate the ELRS pilot override
     real_time_factor: 1.0
     publish_clock: false
-    initial_pitch_deg: -20.0
+    initial_pitch_deg: -34.0          # hand-launched at the first reference of the default profile (Fig. 5F)
     seed: 0
     hold_until_armed: true            # hand launch: held at the initial pose until armed and flapping...
     launch_delay_s: 0.5               # ...for this long, then released
