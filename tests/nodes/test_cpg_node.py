@@ -72,8 +72,8 @@ class Rig:
         ``period`` s or later, while spinning; then wait until the node's command and state for the
         last one have arrived (an event, not a sleep).
 
-        Counted, not timed: on a loaded machine the node still gets every step (each advances the
-        rhythm by the node-clock time since the last, clamped to [1/4, 4] periods). Returns the
+        Counted, not timed: in slaved mode each message is one servo step of rhythm, however late it
+        is handled on a loaded machine. Returns the
         ``source_stamp`` of the first and of the last message sent.
         """
         deadline = time.monotonic() + (timeout if timeout is not None else 10.0 + 5.0 * count * period)
@@ -101,16 +101,6 @@ class Rig:
 
 
 H = 0.01                                  # servo period of the default servo_rate_hz = 100 Hz
-
-
-def node_dt(stamps_ns, h=H, slaved=True):
-    """The rhythm time the node integrated per step. Slaved (default mode, armed and fresh): one
-    servo period h per modulation message, as the board's single loop, whatever the host's
-    scheduling. Timer mode and the stale/disarmed backup: node-clock time since the previous step
-    (the stamps), clamped to [h/4, max(4 h, 20 ms)] (cpg_node module docstring)."""
-    if slaved:
-        return np.full(len(stamps_ns) - 1, h)
-    return np.clip(np.diff(np.asarray(stamps_ns, dtype=np.int64)) * 1e-9, 0.25 * h, max(4.0 * h, 0.02))
 
 
 def stroke_extremes(tau, ang):
@@ -153,17 +143,18 @@ def test_modulation_step_gives_per_wing_delta_and_a_at_the_servo_output(ros_cont
     assert not s.modulation_stale and not s.a_clamped
     # ... and what the servos get. Pair each command with the state of the same step (same stamp):
     # angle + zeta sin(omega) = delta exactly (y = delta - zeta sin(omega)); the STAR timing from
-    # the same samples: per step the invariant 0.5 omega - A sin(omega) advances by exactly pi f dt
-    # (paper appendix Eq. cos_integrated; extended law), dt the node's own step (its stamps, clamped
-    # as documented: a delayed callback on a loaded machine changes dt, never the law); and the time
-    # the wing spends moving down, from the servo angle alone over that rhythm time.
+    # the same samples: slaved, each modulation advances the rhythm by exactly one servo period h
+    # (the modulation stream's sample clock, not host scheduling: a late callback on a loaded machine
+    # changes nothing), so per step the invariant 0.5 omega - A sin(omega) advances by exactly
+    # pi f h (paper appendix Eq. cos_integrated; extended law); and the time the wing spends moving
+    # down, from the servo angle alone over that rhythm time (sequence number x h).
     by_stamp = {stamp_to_ns(st.header.stamp): st for st in rig.states}
     pairs = [(c, by_stamp[stamp_to_ns(c.header.stamp)]) for c in cmds
              if stamp_to_ns(c.header.stamp) in by_stamp]
     assert len(pairs) == len(cmds)                                   # a state for every command
-    stamps = [stamp_to_ns(c.header.stamp) for c, _ in pairs]
-    dt = node_dt(stamps)
-    tau = np.concatenate(([0.0], np.cumsum(dt)))
+    seq = np.array([c.sequence for c, _ in pairs])
+    assert np.all(np.diff(seq) == 1)
+    tau = (seq - seq[0]) * H
     f = np.array([st.frequency for _, st in pairs])
     for wing, (delta, a) in enumerate(((0.10, 0.25), (-0.05, -0.15))):
         ang = np.array([c.angle[wing] for c, _ in pairs])
@@ -172,7 +163,7 @@ def test_modulation_step_gives_per_wing_delta_and_a_at_the_servo_output(ros_cont
         assert np.allclose(ang + ZETA * np.sin(w), delta, atol=1e-9)
         assert np.allclose(a_applied, a, atol=1e-7)                  # settled
         invariant = 0.5 * w - a_applied * np.sin(w)
-        assert np.allclose(np.diff(invariant), math.pi * f[1:] * dt, rtol=1e-9, atol=1e-9)
+        assert np.allclose(np.diff(invariant), math.pi * f[1:] * H, rtol=1e-9, atol=1e-9)
         # half-stroke durations (paper Methods (ii)): T_down / T = 0.5 - 2A/pi. Reversals located to
         # well under a step (quartic through 5 samples), whole cycles top to top.
         tops, bottoms = stroke_extremes(tau, ang)
@@ -188,17 +179,11 @@ def test_modulation_step_gives_per_wing_delta_and_a_at_the_servo_output(ros_cont
         assert c.pulse_us[0] == round(LEFT_DEFAULT.neutral_us + LEFT_DEFAULT.us_per_rad * c.angle[0])
         assert c.pulse_us[1] == round(RIGHT_DEFAULT.neutral_us - RIGHT_DEFAULT.us_per_rad * c.angle[1])
     # slaved: one command per modulation, each carrying that message's source_stamp: every message
-    # of the window reflected, in order; a repeated source_stamp only on a backup-timer step (none
-    # for 2.5 periods, e.g. the test process descheduled)
+    # of the window reflected once, in order (no backup-timer steps while the stream is fresh)
     seq = [c.sequence for c in cmds]
     assert np.all(np.diff(seq) == 1)
     src = np.array([stamp_to_ns(c.source_stamp) for c in cmds])
-    assert np.all(np.diff(src) >= 0)
-    assert set(range(src_first, src_last + 1)) <= set(src.tolist())
-    assert src[0] >= src_first - 1 and src[-1] == src_last
-    repeated = np.flatnonzero(np.diff(src) == 0) + 1
-    gaps = np.diff(np.array([stamp_to_ns(c.header.stamp) for c in cmds], dtype=np.int64)) * 1e-9
-    assert np.all(gaps[repeated - 1] > 2.5 * H)
+    assert src.tolist() == list(range(src_first, src_last + 1))
 
 
 def test_stale_modulation_falls_back_to_nominal_within_timeout(ros_context):
@@ -262,13 +247,13 @@ def test_disarmed_parks_the_wings_and_arming_ramps_up(ros_context):
     assert rig.cmds[-1].armed
     flapping = np.array([c.angle[0] for c in rig.cmds[-40:]])
     assert np.ptp(flapping) > ZETA
-    # amplitude ramped up from zero after arming (rate limit 180 deg/s over the node's step), not a jump
+    # amplitude ramped up from zero after arming (rate limit 180 deg/s), not a jump: slaved, one
+    # servo period h per modulation
     k = next(i for i, s in enumerate(rig.states) if s.armed)
     assert k > 0
     ramp = np.array([s.amplitude for s in rig.states[k - 1:k + 6]])
-    dt = node_dt([stamp_to_ns(s.header.stamp) for s in rig.states[k - 1:k + 6]])
     assert ramp[0] == 0.0 and 0.0 < ramp[1] < 0.2 * ZETA
-    assert np.all(np.diff(ramp) > 0.0) and np.all(np.diff(ramp) <= math.pi * dt + 1e-12)
+    assert np.allclose(np.diff(ramp), math.pi * H, rtol=1e-9)
     disarm_src, _ = rig.pump(30, armed=False)
     # from the step of the first disarming message on (backup steps included): parked
     k = next(i for i, c in enumerate(rig.cmds) if stamp_to_ns(c.source_stamp) >= disarm_src)
