@@ -67,7 +67,8 @@ attitude_controller:
     a_d_max: 0.3
     delta_wing_max_deg: 20.0
     a_wing_max: 0.3
-    star_a_per_deg: 0.02
+    star_a_per_deg: 0.015             # A per degree of nu on the STAR channel, tuned on the simulated plant
+                                      # (0.02 left a lightly damped +-5 deg slow oscillation)
     delta0_deg: 0.0
     a0: 0.0
     amplitude_deg: 45.0

@@ -351,7 +351,7 @@ class GroundStationNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(GroundStationNode, args)
+    return run_node(GroundStationNode, args, executor='single')  # raw subscriptions
 
 
 if __name__ == '__main__':

@@ -39,8 +39,10 @@ def measure(composed: bool, imu_rate: int, cpg_mode: str, duration: float, work:
     args = argparse.Namespace(
         duration=duration, channel='offset', profile=None, bag=work / f'bag-{log.stem}',
         no_record=True, no_report=True, report_dir=None, composed=composed, domain_id=None,
-        params_file=[], set=[f'sim_board.imu_rate_hz={imu_rate}', f'board_bridge.latency_log={log}',
-                             f'star_cpg.mode={cpg_mode}', f'star_cpg.servo_rate_hz={imu_rate}'])
+        params_file=[], set=['sim_board.lockstep=false',  # a free-running board, as the real one
+                             f'sim_board.imu_rate_hz={imu_rate}', f'board_bridge.latency_log={log}',
+                             f'star_cpg.mode={cpg_mode}', f'star_cpg.servo_rate_hz={imu_rate}',
+                             f'estimator.constant_dt={1.0 / imu_rate}'])
     code = fly_graph(args, simulated=True, port=None)
     if code != 0 or not log.is_file():
         return {'error': f'flight exited {code}'}

@@ -287,7 +287,7 @@ def _make_node() -> RecorderNode:
 
 
 def main(args=None) -> int:
-    return run_node(_make_node, args)
+    return run_node(_make_node, args, executor='single')  # raw subscriptions
 
 
 if __name__ == '__main__':
