@@ -243,3 +243,14 @@ def test_sigint_stops_everything(tmp_path):
     assert not [n for n, pid in pids.items() if alive(pid)]
     assert (bag / 'metadata.yaml').is_file()
     assert read_bag(bag)['/servo/command']
+
+
+def test_fly_refuses_to_arm_without_board_heartbeat(tmp_path):
+    """`airpulse fly` against a port where no board answers: no arming, a clear message, exit 5."""
+    from airpulse_bringup.graph import free_tcp_port
+
+    url = f'tcp://127.0.0.1:{free_tcp_port()}'   # nothing listens there
+    run = Run(['fly', '--port', url, '--connect-timeout', '3', '--duration', '5', '--no-record'], tmp_path)
+    assert run.wait(60) == 5, run.output[-3000:]
+    assert f'refusing to arm: no board heartbeat on {url}' in run.output
+    assert 'armed (' not in run.output

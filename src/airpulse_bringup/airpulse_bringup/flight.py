@@ -269,7 +269,7 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
           f'{"composed (EventsExecutor)" if args.composed else "one process per node"}, '
           f'channel {args.channel}, port {port}', flush=True)
     print(f'  bag: {bag}\n  logs: {run_dir}', flush=True)
-    flight = Flight(args, order, params_files, run_dir, domain_id, simulated)
+    flight = Flight(args, order, params_files, run_dir, domain_id, simulated, port)
     code = flight.run()
     if code in (0, EXIT_NODE_DIED, EXIT_LINK_LOST, EXIT_INTERRUPTED) and not args.no_record:
         code = _finish_bag(bag, args, code)
@@ -307,13 +307,14 @@ def _raise_interrupt(signum, frame):
 class Flight:
     """One flight: start the graph, arm, fly, stop, whichever process model."""
 
-    def __init__(self, args, order, params_files, run_dir, domain_id, simulated):
+    def __init__(self, args, order, params_files, run_dir, domain_id, simulated, port):
         self.args = args
         self.order = order
         self.params_files = params_files
         self.run_dir = run_dir
         self.domain_id = domain_id
         self.simulated = simulated
+        self.port = port
         self.graph = None
         self.board_graph: ProcessGraph | None = None
 
@@ -405,7 +406,7 @@ class Flight:
         if not _wait(lambda: (self.director.link is not None and self.director.link.connected)
                      or bool(self._dead()), connect_timeout):
             self._check_alive()
-            raise FlightError(f'refusing to arm: no board heartbeat on {self._port()} within '
+            raise FlightError(f'refusing to arm: no board heartbeat on {self.port} within '
                               f'{connect_timeout:.0f} s', EXIT_NO_BOARD)
         self._check_alive()
         # the controller refuses to arm until it has a fresh estimate (failsafe 'no estimate'
@@ -437,18 +438,6 @@ class Flight:
         print(f'disarmed after {time.monotonic() - start:.1f} s' + ('' if ok else f' ({message})'),
               flush=True)
         return 0
-
-    def _port(self) -> str:
-        for f in self.params_files:
-            text = Path(f).read_text()
-            if 'board_bridge' in text and 'port' in text:
-                import yaml
-
-                data = yaml.safe_load(text) or {}
-                port = data.get('board_bridge', {}).get('ros__parameters', {}).get('port')
-                if port:
-                    return port
-        return '?'
 
     def _shutdown(self):
         if self.graph is None:
