@@ -179,13 +179,9 @@ class RosGraph(RosContext):
 
     @staticmethod
     def _signal(proc: subprocess.Popen, sig) -> None:
-        try:
-            os.killpg(proc.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            try:
-                proc.send_signal(sig)
-            except ProcessLookupError:
-                pass
+        from airpulse_bringup.graph import signal_group
+
+        signal_group(proc, sig)
 
     def close(self):
         for _, proc, _ in self.processes:

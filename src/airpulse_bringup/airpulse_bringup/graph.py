@@ -162,11 +162,11 @@ class ProcessGraph:
             return None
         node.expected_exit = True
         if node.proc.poll() is None:
-            _signal_group(node.proc, sig)
+            signal_group(node.proc, sig)
             try:
                 node.proc.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
-                _signal_group(node.proc, signal.SIGKILL)
+                signal_group(node.proc, signal.SIGKILL)
                 node.proc.wait(timeout=5)
         return node.proc.returncode
 
@@ -177,7 +177,7 @@ class ProcessGraph:
             node = self.nodes[name]
             node.expected_exit = True
             if node.proc.poll() is None:
-                _signal_group(node.proc, signal.SIGINT)
+                signal_group(node.proc, signal.SIGINT)
         deadline = time.monotonic() + timeout
         codes = {}
         for name in names:
@@ -185,7 +185,7 @@ class ProcessGraph:
             try:
                 node.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                _signal_group(node.proc, signal.SIGKILL)
+                signal_group(node.proc, signal.SIGKILL)
                 node.proc.wait(timeout=5)
             codes[name] = node.proc.returncode
         return codes
@@ -197,7 +197,8 @@ class ProcessGraph:
         return '\n'.join(node.log_path.read_text(errors='replace').splitlines()[-lines:])
 
 
-def _signal_group(proc: subprocess.Popen, sig) -> None:
+def signal_group(proc: subprocess.Popen, sig) -> None:
+    """Signal a node process and its process group (started with start_new_session)."""
     try:
         os.killpg(proc.pid, sig)
     except (ProcessLookupError, PermissionError):
