@@ -64,7 +64,7 @@ star_cpg:
     smoothing: auto
     filter_cutoff_hz: 2.0
     a_max: 0.45
-    modulation_timeout: 0.2
+    modulation_timeout: 0.15   # < 0.2 s: the fallback, timer tick and scheduling included, lands within 0.2 s of the last modulation
     nominal_frequency: 3.25
     nominal_amplitude_deg: 45.0
     nominal_delta_deg: 0.0

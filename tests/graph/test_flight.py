@@ -202,6 +202,10 @@ def test_swap_to_separately_started_board(tmp_path):
         board.wait(timeout=15)
 
 
+def stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
 def _first_time(items, predicate):
     for t, m in items:
         if predicate(m):
@@ -219,12 +223,14 @@ def test_controller_killed_mid_flight(tmp_path):
     assert code == 3, run.output[-3000:]
     assert re.search(r'node attitude_controller died', run.output)
     topics = read_bag(bag)
-    last_mod = max(t for t, _ in topics['/control/modulation'])
-    stale_at = _first_time([(t, m) for t, m in topics['/cpg/state'] if t > last_mod],
-                           lambda m: m.modulation_stale)
+    # star_cpg's own clock (cpg/state header stamps): its last step on a live modulation, then its
+    # first step on the fallback; the recorder's receive times would add its own scheduling delays.
+    states = [(stamp_ns(m.header.stamp), m) for _, m in topics['/cpg/state'] if m.armed]
+    stale_at = _first_time(states, lambda m: m.modulation_stale)
     assert stale_at is not None, 'star_cpg never fell back to the nominal rhythm'
-    assert (stale_at - last_mod) / 1e9 <= 0.2 + 0.02
-    fallback = [m for t, m in topics['/cpg/state'] if t >= stale_at]
+    last_live = max(t for t, m in states if not m.modulation_stale and t < stale_at)
+    assert (stale_at - last_live) / 1e9 <= 0.2
+    fallback = [m for t, m in states if t >= stale_at]
     assert all(m.a_left == 0.0 and m.a_right == 0.0 for m in fallback)
     assert all(abs(m.delta_left) < 1e-9 and abs(m.delta_right) < 1e-9 for m in fallback[-5:])
 
