@@ -275,6 +275,10 @@ def test_bridge_end_to_end_with_reconnect(ros_context, tmp_path, kind):
         assert [r[0] for r in node.latency_records] == [stamps[3]]
         key, arrival, sent = node.latency_records[0]
         assert 0 < sent - arrival < 5e9
+        # frames before sample 3 never got a command of their own: counted lost; later ones pending
+        assert node.imu_superseded >= 3
+        assert not any(s in node._imu_arrivals for s in stamps[:4])
+        assert all(s in node._imu_arrivals for s in stamps[4:])
 
         # corrupted frames are counted, not published; the sequence gap they leave is reported
         for i in range(3):
@@ -308,7 +312,8 @@ def test_bridge_end_to_end_with_reconnect(ros_context, tmp_path, kind):
         node.close()
         board.close()
     lines = (tmp_path / 'latency.csv').read_text().splitlines()
-    assert lines == [f'{key},{arrival},{sent}']
+    assert lines[-1] == f'{key},{arrival},{sent}'
+    assert len(lines) == 1 + node.imu_superseded and all(x.endswith(',-1') for x in lines[:-1])
 
 
 def test_board_declared_lost_after_timeout(ros_context, tmp_path):

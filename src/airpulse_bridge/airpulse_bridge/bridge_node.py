@@ -34,7 +34,9 @@ Topics
 Latency instrumentation: the monotonic arrival time of each IMU frame is kept
 under the stamp published for it; a ServoCommand whose ``source_stamp`` equals
 such a stamp records ``imu_stamp_ns,arrival_ns,sent_ns`` (the first command
-per IMU sample), appended as CSV to ``latency_log`` when set.
+per IMU sample), appended as CSV to ``latency_log`` when set. IMU frames that
+arrived before the matched one and never got a command of their own are lost
+(overtaken): counted in ``imu_superseded`` and logged with ``sent_ns`` = -1.
 """
 
 from __future__ import annotations
@@ -133,6 +135,7 @@ class BoardBridge(Node):
         # latency instrumentation
         self._imu_arrivals: OrderedDict[int, int] = OrderedDict()
         self.latency_records: deque[tuple[int, int, int]] = deque(maxlen=100_000)
+        self.imu_superseded = 0  # IMU frames overtaken by a later one before any SERVO_CMD reflected them
         self._latency_ns: deque[int] = deque(maxlen=10_000)
         self._latency_file = None
         if self.p['latency_log']:
@@ -349,12 +352,25 @@ class BoardBridge(Node):
             return
         sent = time.monotonic_ns()
         key = stamp_to_ns(msg.source_stamp)
+        superseded = []
+        arrival = None
         with self._lock:
-            arrival = self._imu_arrivals.pop(key, None)
+            arr = self._imu_arrivals  # in arrival order
+            if key in arr:
+                # frames that arrived before this one and never produced a SERVO_CMD: lost
+                while arrival is None:
+                    old_key, old_arrival = arr.popitem(last=False)
+                    if old_key == key:
+                        arrival = old_arrival
+                    else:
+                        superseded.append((old_key, old_arrival))
         if arrival is not None:
+            self.imu_superseded += len(superseded)
             self.latency_records.append((key, arrival, sent))
             self._latency_ns.append(sent - arrival)
             if self._latency_file is not None:
+                for old_key, old_arrival in superseded:
+                    self._latency_file.write(f'{old_key},{old_arrival},-1\n')
                 self._latency_file.write(f'{key},{arrival},{sent}\n')
 
     def _send_heartbeat(self) -> None:

@@ -8,7 +8,9 @@ through ``attitude`` -> ``control/modulation`` -> ``servo/command``
 vs composed on the EventsExecutor), IMU rate (100 Hz, 1 kHz) and CPG mode
 (``slaved``: one servo step per modulation; ``timer``: own 100 Hz/1 kHz timer,
 which adds up to one servo period of waiting), with message loss = IMU frames
-in the armed window that never produced a SERVO_CMD.
+that arrived at the bridge in the armed window and never produced a SERVO_CMD
+(overtaken by a later frame). Frames the simulated board never sent (its clock
+holds while its process is not scheduled) are not loss; they are counted apart.
 
 Targets (issue 10): composed p99 <= 2 ms at 1 kHz with no loss; one process per
 node p99 <= 10 ms at 100 Hz.
@@ -47,19 +49,22 @@ def measure(composed: bool, imu_rate: int, cpg_mode: str, duration: float, work:
     if code != 0 or not log.is_file():
         return {'error': f'flight exited {code}'}
     data = np.loadtxt(log, delimiter=',', ndmin=2)
-    if data.size == 0:
+    if data.size == 0 or not (data[:, 2] >= 0).any():
         return {'error': 'no IMU frame reached a SERVO_CMD'}
-    stamps, arrival, sent = data[:, 0], data[:, 1], data[:, 2]
+    matched = data[data[:, 2] >= 0]
+    arrival, sent = matched[:, 1], matched[:, 2]
+    # lost: frames that arrived at the bridge within the matched window and never got a SERVO_CMD
+    lost = data[(data[:, 2] < 0) & (data[:, 1] >= arrival.min()) & (data[:, 1] <= arrival.max())]
     lat_ms = (sent - arrival) / 1e6
-    window_s = (arrival.max() - arrival.min()) / 1e9
-    expected = max(1, int(round(window_s * imu_rate)) + 1)
-    matched = len(np.unique(stamps))
+    sent_stamps = np.sort(np.r_[matched[:, 0], lost[:, 0]])
     return {
-        'n': matched,
+        'n': len(matched),
         'p50': float(np.percentile(lat_ms, 50)),
         'p99': float(np.percentile(lat_ms, 99)),
         'max': float(lat_ms.max()),
-        'loss': max(0.0, 1.0 - matched / expected),
+        'loss': len(lost) / (len(lost) + len(matched)),
+        # frames the board never sent: the simulated board's clock held while it was not scheduled
+        'gaps': int(np.clip(np.round(np.diff(sent_stamps) * imu_rate / 1e9) - 1, 0, None).sum()),
     }
 
 
@@ -79,7 +84,7 @@ def main(argv: list[str]) -> int:
             results.append((model, rate, mode, r))
     table = Table(title='IMU arrival -> SERVO_CMD sent, at board_bridge')
     for col in ('process model', 'IMU rate', 'CPG mode', 'frames', 'p50 ms', 'p99 ms', 'max ms', 'loss',
-                'target'):
+                'not sent', 'target'):
         table.add_column(col)
     for model, rate, mode, r in results:
         target = ''
@@ -88,9 +93,9 @@ def main(argv: list[str]) -> int:
         elif mode == 'slaved' and model == 'process' and rate == 100:
             target = 'p99 <= 10 ms'
         if 'error' in r:
-            table.add_row(model, f'{rate} Hz', mode, '-', '-', '-', '-', '-', r['error'])
+            table.add_row(model, f'{rate} Hz', mode, '-', '-', '-', '-', '-', '-', r['error'])
         else:
             table.add_row(model, f'{rate} Hz', mode, str(r['n']), f'{r["p50"]:.2f}', f'{r["p99"]:.2f}',
-                          f'{r["max"]:.2f}', f'{100 * r["loss"]:.2f} %', target)
+                          f'{r["max"]:.2f}', f'{100 * r["loss"]:.2f} %', str(r['gaps']), target)
     Console(width=150).print(table)
     return 0
