@@ -54,11 +54,46 @@ class FlightError(RuntimeError):
 
 def _director_class():
     """The flight director node (imports rclpy lazily: ``airpulse --help`` stays fast)."""
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_srvs.srv import SetBool
 
     from airpulse_msgs.msg import ControllerStatus, LinkStatus, Modulation, PowerStatus
-    from airpulse_ros import COMMAND_QOS, STATE_QOS
+    from airpulse_ros import STATE_QOS
+
+    # the progress display samples the high-rate topics: the newest message only, no retransmission
+    SAMPLED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.BEST_EFFORT)
+
+    class FlightProbe(Node):
+        """The flight's view of the control loop's topics (``control/status``, ``control/modulation``,
+        100-1000 Hz), taken only when :meth:`sample` is called (the progress display, 10 Hz): its
+        subscriptions keep the newest message in DDS and are spun by their own executor on demand,
+        so watching a flight costs a few callbacks per second, not one per control step."""
+
+        def __init__(self, **kwargs):
+            super().__init__('flight_director_probe', **kwargs)
+            self.status: ControllerStatus | None = None
+            self.modulation: Modulation | None = None
+            self.create_subscription(ControllerStatus, 'control/status', self._on_status, SAMPLED_QOS)
+            self.create_subscription(Modulation, 'control/modulation', self._on_mod, SAMPLED_QOS)
+            self._executor = SingleThreadedExecutor(context=self.context)
+            self._executor.add_node(self)
+
+        def _on_status(self, msg):
+            self.status = msg
+
+        def _on_mod(self, msg):
+            self.modulation = msg
+
+        def sample(self) -> None:
+            for _ in range(4):  # at most one pending message per subscription (depth 1)
+                self._executor.spin_once(timeout_sec=0.0)
+
+        def destroy_node(self):
+            self._executor.shutdown(timeout_sec=1.0)
+            return super().destroy_node()
 
     class FlightDirector(Node):
         """Watches the graph during a flight and arms/disarms the controller."""
@@ -66,16 +101,29 @@ def _director_class():
         def __init__(self, **kwargs):
             super().__init__('flight_director', **kwargs)
             self.link: LinkStatus | None = None
-            self.status: ControllerStatus | None = None
-            self.modulation: Modulation | None = None
             self.power: PowerStatus | None = None
             self.link_was_up = False
             self.link_lost = False
+            self.probe = FlightProbe(**kwargs)
             self.create_subscription(LinkStatus, 'board/link', self._on_link, STATE_QOS)
-            self.create_subscription(ControllerStatus, 'control/status', self._on_status, COMMAND_QOS)
-            self.create_subscription(Modulation, 'control/modulation', self._on_mod, COMMAND_QOS)
             self.create_subscription(PowerStatus, 'board/power', self._on_power, 10)
             self.arm_client = self.create_client(SetBool, ARM_SERVICE)
+
+        @property
+        def status(self) -> ControllerStatus | None:
+            return self.probe.status
+
+        @property
+        def modulation(self) -> Modulation | None:
+            return self.probe.modulation
+
+        def sample(self) -> None:
+            """Take the newest ``control/status`` and ``control/modulation`` (call from one thread)."""
+            self.probe.sample()
+
+        def destroy_node(self):
+            self.probe.destroy_node()
+            return super().destroy_node()
 
         def _on_link(self, msg):
             self.link = msg
@@ -83,12 +131,6 @@ def _director_class():
                 self.link_was_up = True
             elif self.link_was_up:
                 self.link_lost = True
-
-        def _on_status(self, msg):
-            self.status = msg
-
-        def _on_mod(self, msg):
-            self.modulation = msg
 
         def _on_power(self, msg):
             self.power = msg
@@ -162,6 +204,7 @@ class Progress:
         def deg(x):
             return f'{math.degrees(x):6.1f}' if x is not None and math.isfinite(x) else '   n/a'
 
+        director.sample()
         st, link, pw, mod = director.status, director.link, director.power, director.modulation
         text = (f't {t:5.1f}/{self.duration:.0f} s | pitch ref {deg(st.pitch_reference if st else None)}'
                 f' slow {deg(st.pitch_feedback if st else None)} deg'

@@ -68,6 +68,22 @@ def measure(composed: bool, imu_rate: int, cpg_mode: str, duration: float, work:
     }
 
 
+def machine_baseline(seconds: float = 5.0, period: float = 1e-3) -> dict:
+    """The floor under every row: how late a bare Python loop wakes from a 1 ms sleep
+    (no ROS, no DDS, nothing else running). Scheduling stalls of the machine show here."""
+    import time
+
+    late = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        t = time.monotonic()
+        time.sleep(period)
+        late.append(time.monotonic() - t - period)
+    ms = np.array(late) * 1e3
+    return {'n': len(ms), 'p50': float(np.percentile(ms, 50)), 'p99': float(np.percentile(ms, 99)),
+            'max': float(ms.max())}
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog='airpulse bench latency', description=__doc__.splitlines()[0])
     p.add_argument('--duration', type=float, default=8.0, help='armed seconds per case (8)')
@@ -77,6 +93,7 @@ def main(argv: list[str]) -> int:
     from rich.console import Console
     from rich.table import Table
 
+    baseline = machine_baseline()
     results = []
     with tempfile.TemporaryDirectory(prefix='airpulse-latency-') as tmp:
         for model, rate, mode in cases:
@@ -97,5 +114,8 @@ def main(argv: list[str]) -> int:
         else:
             table.add_row(model, f'{rate} Hz', mode, str(r['n']), f'{r["p50"]:.2f}', f'{r["p99"]:.2f}',
                           f'{r["max"]:.2f}', f'{100 * r["loss"]:.2f} %', str(r['gaps']), target)
+    table.add_row('baseline', '1 ms sleep', '-', str(baseline['n']), f'{baseline["p50"]:.2f}',
+                  f'{baseline["p99"]:.2f}', f'{baseline["max"]:.2f}', '-', '-',
+                  'wake-up lateness of a bare Python loop: the floor')
     Console(width=150).print(table)
     return 0
