@@ -14,6 +14,11 @@ Architecture note, "Recording"; issue 8. The node is a thin layer over
 - RAW subscriptions: the CDR bytes are written as they come (no decode and
   re-encode); log time = reception (system clock, or ROS time with
   ``use_sim_time``), publish time = the publisher's source timestamp;
+- messages are taken in batches: after each wake-up everything pending on
+  every topic is taken, then the recorder lets ``take_batch_ms`` (10 ms) of
+  messages gather in the subscriptions' histories; rclpy's executor rebuilds
+  its wait set for every dispatch, which at ~1000 messages/s cost most of the
+  recorder's CPU (log times are up to ``take_batch_ms`` late);
 - the subscription QoS adapts to the publishers as rosbag2 does (reliable only
   if every publisher is, transient-local only if every publisher is), with a
   deep ``queue_depth``; the publishers' offered QoS are stored in the bag;
@@ -34,6 +39,7 @@ from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -69,6 +75,9 @@ PARAMS = [
           read_only=True),
     Param('discovery_period_s', 0.5, 'graph poll period for topics that appear mid-flight [s]',
           low=0.05, high=60.0, read_only=True),
+    Param('take_batch_ms', 10.0, 'after taking what is pending, let messages gather this long [ms] before '
+          'the next wait (log times are then up to this late); 0: take each message on arrival',
+          low=0.0, high=100.0, read_only=True),
     Param('drain_s', 0.5, 'on SIGINT/SIGTERM keep taking messages at most this long [s]', low=0.0, high=10.0,
           read_only=True),
 ]
@@ -119,6 +128,7 @@ class RecorderNode(Node):
         self._exclude = re.compile(p['exclude_regex']) if p['exclude_regex'] else None
         self._include_hidden = bool(p['include_hidden'])
         self._depth = int(p['queue_depth'])
+        self._batch_s = float(p['take_batch_ms']) * 1e-3
         self._drain_ns = int(p['drain_s'] * 1e9)
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
 
@@ -135,6 +145,7 @@ class RecorderNode(Node):
 
         # topic -> (subscription, type name, its QoS, number of publishers when last polled)
         self._subs: dict[str, tuple[object, str, QoSProfile, int]] = {}
+        self._writers: dict[str, tuple[object, object]] = {}  # topic -> (subscription, its writer)
         self._skipped: set[str] = set()
         self.received: dict[str, int] = {}
         self._last_message_ns = 0
@@ -198,15 +209,38 @@ class RecorderNode(Node):
         use_sim_time = self._use_sim_time
         clock = self.get_clock()
 
-        def on_message(data: bytes, info) -> None:
+        def write(data: bytes, info) -> None:
             now = clock.now().nanoseconds if use_sim_time else time.time_ns()
             bag_write(topic, data, now, info.get('source_timestamp') or now,
                       info.get('publication_sequence_number') or 0)
             received[topic] += 1
             self._last_message_ns = now
 
+        def on_message(data: bytes, info) -> None:
+            write(data, info)
+            self._drain()
+            if self._batch_s > 0.0 and self._stop_requested_ns is None:
+                time.sleep(self._batch_s)  # messages gather in the histories meanwhile
+                self._drain()
+
         sub = self.create_subscription(msg_type, topic, on_message, qos, raw=True)
         self._subs[topic] = (sub, type_name, qos, n_publishers)
+        self._writers[topic] = (sub, write)
+
+    def _drain(self) -> None:
+        """Take every message already waiting on any recorded topic, in one go.
+
+        rclpy's executor rebuilds its whole wait set for each message it dispatches, which
+        cost the recorder ~80 % of its CPU at ~1000 messages/s; taking what else is pending
+        right away (the same raw take the executor does) amortises one wait over them all.
+        """
+        for sub, write in list(self._writers.values()):
+            try:
+                with sub.handle:
+                    while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                        write(*taken)
+            except InvalidHandle:  # resubscribed meanwhile (QoS adaptation)
+                continue
 
     def subscription_qos(self, topic: str) -> QoSProfile | None:
         """The QoS the recorder subscribes ``topic`` (absolute name) with; None if not recorded."""
