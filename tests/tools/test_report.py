@@ -96,7 +96,9 @@ I_LEFT, I_RIGHT = 0.35, 0.37
 YAW_REF, YAW_ERR_DEG = 3.13, 2.0   # across +-pi: the yaw error must be wrapped
 
 
-def make_sim_bag(path: Path) -> None:
+def make_sim_bag(path: Path, failsafe: tuple[float, float] | None = None) -> None:
+    """A designed flight; ``failsafe=(t0, t1)``: the controller in failsafe over [t0, t1), then the
+    slow pitch 10 deg off for 1.5 s while the loop re-settles."""
     from sensor_msgs.msg import Imu
 
     from airpulse_bringup.bag import BagWriter
@@ -121,6 +123,9 @@ def make_sim_bag(path: Path) -> None:
             ref = math.radians(-34.0 if t < STEP else -20.0)
             lag = math.radians(14.0) * math.exp(-(t - STEP) / 0.1) if t >= STEP else 0.0
             slow = ref - lag + math.radians(BIAS_DEG)
+            in_failsafe = failsafe is not None and failsafe[0] <= t < failsafe[1]
+            if failsafe is not None and failsafe[0] <= t < failsafe[1] + 1.5:
+                slow += math.radians(10.0)
             wing = math.sin(2 * math.pi * F_WB * t)
             pitch = slow + math.radians(AMP_DEG) * wing
             yaw = math.remainder(YAW_REF + math.radians(YAW_ERR_DEG), 2 * math.pi)   # wrapped: about -3.12
@@ -128,7 +133,8 @@ def make_sim_bag(path: Path) -> None:
             att.header.stamp = stamp
             w.write_message('attitude', att, ns)
             st = ControllerStatus(armed=armed, pitch_reference=ref, pitch_feedback=slow,
-                                  pitch_error=ref - slow, channel=0, yaw_reference=YAW_REF)
+                                  pitch_error=ref - slow, channel=0, yaw_reference=YAW_REF,
+                                  failsafe=in_failsafe)
             st.header.stamp = stamp
             w.write_message('control/status', st, ns)
             sp = AttitudeSetpoint(pitch=ref, yaw=YAW_REF, track_yaw=True)
@@ -176,9 +182,9 @@ def test_sim_flight_numbers_by_design(sim_report):
     assert (summary['flight_start_s'], summary['flight_end_s']) == pytest.approx((ARM, DISARM), abs=0.011)
 
     p = summary['pitch']
-    # settled: from ARM + 2 s to DISARM, minus the 1 s after the step: 8 s - 1 s = 7 s of 100 Hz samples
-    assert p['settled_samples'] == pytest.approx(700, abs=3)
-    assert summary['pitch_rmse_deg'] == pytest.approx(BIAS_DEG, abs=1e-3)   # the lag is gone 1 s after
+    # settled: from ARM + 2 s to DISARM, minus the 2 s after the step: 8 s - 2 s = 6 s of 100 Hz samples
+    assert p['settled_samples'] == pytest.approx(600, abs=3)
+    assert summary['pitch_rmse_deg'] == pytest.approx(BIAS_DEG, abs=1e-3)   # the lag is gone 2 s after
     assert p['mean_error_deg'] == pytest.approx(BIAS_DEG, abs=1e-3)
     raw = math.hypot(BIAS_DEG, AMP_DEG / math.sqrt(2))
     assert summary['pitch_raw_rmse_deg'] == pytest.approx(raw, rel=0.02)
@@ -195,6 +201,24 @@ def test_sim_flight_numbers_by_design(sim_report):
     # yaw tracked: constant reference, settled from ARM + 2 s to DISARM
     assert summary['yaw']['settled_samples'] == pytest.approx(800, abs=3)
     assert summary['yaw']['rmse_deg'] == pytest.approx(YAW_ERR_DEG, abs=1e-6)
+
+
+def test_resettling_after_a_failsafe_is_not_tracking(tmp_path):
+    bag = tmp_path / 'flight'
+    make_sim_bag(bag, failsafe=(8.0, 8.2))
+    summary = report.summarize(bag)
+    # 600 settled samples without it, minus 0.2 s in failsafe and the 2 s after it ended
+    assert summary['pitch']['settled_samples'] == pytest.approx(600 - 20 - 200, abs=3)
+    assert summary['pitch_rmse_deg'] == pytest.approx(BIAS_DEG, abs=1e-3)
+    # with a shorter exclusion the re-settling error is counted
+    short = report.summarize(bag, step_exclusion_s=1.0)
+    assert short['pitch_rmse_deg'] > BIAS_DEG + 2.0
+
+
+def test_within_after():
+    t = np.arange(0.0, 5.0, 0.5)
+    assert list(t[report.within_after(t, np.array([1.0, 3.2]), 1.0)]) == [1.0, 1.5, 3.5, 4.0]
+    assert not report.within_after(t, np.zeros(0), 1.0).any()
 
 
 def test_settled_mask_definition():

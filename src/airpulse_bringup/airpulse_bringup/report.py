@@ -31,9 +31,12 @@ Summary numbers (printed, and written as ``summary.json``):
 - **tracking RMSE** of the slow pitch (the controller's feedback, RLS mean c)
   against the reference, over the SETTLED samples: from ``settle_s`` (2 s)
   after the flight starts to its end, excluding the ``step_exclusion_s``
-  (1 s) after every change of the reference (a ramp of small steps is thus
-  excluded until 1 s after its end), and only while the controller is armed
-  and not in failsafe (when ``control/status`` exists).
+  (2 s) after every change of the reference (a ramp of small steps is thus
+  excluded until 2 s after its end; 2 s is about four time constants of the
+  slowest real pole the paper identified in a closed pitch loop that settles,
+  -1.78 1/s for STAR, Table closed_loop_identification), and only while the controller is armed
+  and not in failsafe nor within ``step_exclusion_s`` after a failsafe ended
+  (when ``control/status`` exists).
   The raw-pitch RMSE and the mean error over the same samples are given too;
   yaw likewise (wrapped error) when the yaw reference is tracked;
 - **oscillation**: the dominant frequency of the raw pitch (peak of the
@@ -63,7 +66,7 @@ from airpulse_bringup import bag_reader
 
 G0 = 9.80665
 SETTLE_S = 2.0
-STEP_EXCLUSION_S = 1.0
+STEP_EXCLUSION_S = 2.0
 REFERENCE_CHANGE_RAD = 1e-4
 OSC_BAND_HZ = (1.0, 15.0)
 
@@ -131,10 +134,13 @@ class _Flight:
             self.pitch_ref = col(status, lambda m: m.pitch_reference)
             self.yaw_ref = col(status, lambda m: m.yaw_reference)
             self.armed = col(status, lambda m: float(m.armed and not m.failsafe)) > 0.5
+            # the loop closes again after a failsafe: it re-settles like after a reference step
+            self.reengaged = self.t_ref[1:][self.armed[1:] & ~self.armed[:-1]]
             self.failsafe_count = int(status[-1][1].failsafe_count)
             self.pitch_saturated = float(np.mean(col(status, lambda m: float(m.pitch_saturated))))
         else:
             self.armed = None
+            self.reengaged = np.zeros(0)
             self.failsafe_count = None
             self.pitch_saturated = None
         if setpoint:
@@ -197,6 +203,14 @@ def _hold(t_src, y_src, t):
     return np.asarray(y_src)[np.clip(idx, 0, len(t_src) - 1)]
 
 
+def within_after(t: np.ndarray, events: np.ndarray, window_s: float) -> np.ndarray:
+    """True for samples at ``t`` less than ``window_s`` after any of the (sorted) ``events``."""
+    if not len(events):
+        return np.zeros(len(t), bool)
+    last = _hold(events, events, t)   # the latest event at or before each t
+    return (t >= events[0]) & (t - last < window_s)
+
+
 def settled_mask(t: np.ndarray, t_ref: np.ndarray, ref: np.ndarray, t_start: float,
                  settle_s: float = SETTLE_S, step_exclusion_s: float = STEP_EXCLUSION_S) -> np.ndarray:
     """True for samples at ``t`` counted in the tracking RMSE: ``t >= t_start + settle_s`` and
@@ -204,10 +218,7 @@ def settled_mask(t: np.ndarray, t_ref: np.ndarray, ref: np.ndarray, t_start: flo
     mask = t >= t_start + settle_s
     if len(t_ref) > 1:
         changes = t_ref[1:][np.abs(np.diff(ref)) > REFERENCE_CHANGE_RAD]
-        if len(changes):
-            last = _hold(changes, changes, t)   # the latest change at or before each t
-            recent = (t >= changes[0]) & (t - last < step_exclusion_s)
-            mask &= ~recent
+        mask &= ~within_after(t, changes, step_exclusion_s)
     return mask
 
 
@@ -274,7 +285,8 @@ def _summary(f: _Flight, settle_s: float, step_exclusion_s: float) -> dict[str, 
         'flight_from': f.flight_source,
         'settling': (f'samples from {settle_s:g} s after the flight start to its end, excluding '
                      f'{step_exclusion_s:g} s after every reference change'
-                     + (', armed and not in failsafe' if f.armed is not None else '')),
+                     + (', armed and not in failsafe nor within that time after a failsafe ended'
+                        if f.armed is not None else '')),
     }
     # pitch tracking
     pitch: dict[str, Any] = {'samples': int(len(f.t_att))}
@@ -282,7 +294,7 @@ def _summary(f: _Flight, settle_s: float, step_exclusion_s: float) -> dict[str, 
         ref = _hold(f.t_ref, f.pitch_ref, f.t_att)
         mask = settled_mask(f.t_att, f.t_ref, f.pitch_ref, f.t_start, settle_s, step_exclusion_s)
         if f.armed is not None:
-            mask &= _hold(f.t_ref, f.armed, f.t_att)
+            mask &= _hold(f.t_ref, f.armed, f.t_att) & ~within_after(f.t_att, f.reengaged, step_exclusion_s)
         mask &= (f.t_att >= f.t_ref[0]) & f.in_flight(f.t_att)
         err = (f.pitch_slow - ref)[mask]
         pitch.update({
@@ -301,6 +313,7 @@ def _summary(f: _Flight, settle_s: float, step_exclusion_s: float) -> dict[str, 
             ymask &= (f.t_att >= f.t_ref[0]) & f.in_flight(f.t_att)
             if f.armed is not None:
                 ymask &= _hold(f.t_ref, f.armed, f.t_att)
+                ymask &= ~within_after(f.t_att, f.reengaged, step_exclusion_s)
             yerr = np.angle(np.exp(1j * (f.yaw - yref)))[ymask]
             s['yaw'] = {'settled_samples': int(ymask.sum()), 'rmse_deg': _deg(_rms(yerr))}
     flying = f.in_flight(f.t_att)
