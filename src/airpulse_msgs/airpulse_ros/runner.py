@@ -1,9 +1,12 @@
 """The ``main()`` idiom of ``ros2/demos`` shared by every AirPulse node."""
 
+import signal
 import sys
+import threading
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 from airpulse_ros.params import ParameterRangeError
 
@@ -24,12 +27,12 @@ def make_executor(kind: str, context=None):
     raise ValueError(f'executor {kind!r}: one of {EXECUTORS}')
 
 
-def spin(executor, context=None) -> None:
-    """Spin until the context shuts down. A ``spin_once`` loop rather than
+def spin(executor, context=None, stop: threading.Event | None = None) -> None:
+    """Spin until the context shuts down or ``stop`` is set. A ``spin_once`` loop rather than
     ``spin()``: rclpy 9.1.2's ``EventsExecutor.spin()`` never fires timers."""
     ok = (lambda: context.ok()) if context is not None else rclpy.ok
     failures = 0
-    while ok():
+    while ok() and not (stop is not None and stop.is_set()):
         try:
             executor.spin_once(timeout_sec=0.1)
             failures = 0
@@ -51,19 +54,32 @@ def run_node(node_factory, args=None, executor: str = 'events') -> int:
     ``node_factory`` is the Node subclass (or any callable returning a node).
     Ctrl-C (KeyboardInterrupt) and ``ExternalShutdownException`` end the spin
     normally, as does an error taking a message while the context is already
-    shutting down (an rclpy race after SIGINT). A :class:`ParameterRangeError`
+    shutting down (an rclpy race after SIGINT). SIGINT and SIGTERM end the spin
+    between two callbacks (a second one interrupts at once); rclpy's own handler,
+    which shuts the context down under a running callback (whose publish then
+    fails), is not installed. A node may install its own handlers in its
+    constructor (the recorder does, to drain). A :class:`ParameterRangeError`
     raised while the node starts is printed as one line naming the parameter,
     its value and its allowed range, and the process exits with status 2.
     Returns the exit status.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
     node = None
     status = 0
     try:
         node = node_factory()
         ex = make_executor(executor)
         ex.add_node(node)
-        spin(ex)
+        spin(ex, stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterRangeError as exc:
