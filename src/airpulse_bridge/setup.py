@@ -20,8 +20,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'board_bridge = airpulse_bridge.bridge_node:main',
-            'sim_board = airpulse_bridge.sim_board_node:main',
+            'board_bridge = airpulse_bridge.link.bridge_node:main',
+            'sim_board = airpulse_bridge.sim.sim_board_node:main',
         ],
     },
 )

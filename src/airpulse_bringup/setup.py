@@ -23,9 +23,9 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'recorder = airpulse_bringup.recorder_node:main',
-            'ground_station = airpulse_bringup.ground_station_node:main',
-            'airpulse = airpulse_bringup.cli:main',
+            'recorder = airpulse_bringup.recording.recorder_node:main',
+            'ground_station = airpulse_bringup.ground.ground_station_node:main',
+            'airpulse = airpulse_bringup.flight.cli:main',
         ],
     },
 )

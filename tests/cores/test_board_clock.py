@@ -1,9 +1,9 @@
-"""Board clock -> host time mapping (airpulse_bridge.board_clock)."""
+"""Board clock -> host time mapping (airpulse_bridge.link.board_clock)."""
 
 import numpy as np
 import pytest
 
-from airpulse_bridge.board_clock import BoardClock
+from airpulse_bridge.link.board_clock import BoardClock
 
 WRAP = 1 << 32
 

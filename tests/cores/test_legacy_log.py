@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from airpulse_bridge.legacy_log import MOUNTING_NOTE, LegacyLogError, read_legacy_csv
+from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE, LegacyLogError, read_legacy_csv
 
 SHARED = Path(__file__).resolve().parents[2].parent / 'shared'
 TRIAL = SHARED / 'data' / 'flight_logs' / 'pitch_offset_trial2.csv'

@@ -1,4 +1,4 @@
-"""Board link transport (airpulse_bridge.link): URLs, loop://, pty and TCP with reconnect."""
+"""Board link transport (airpulse_bridge.link.transport): URLs, loop://, pty and TCP with reconnect."""
 
 import os
 import select
@@ -9,8 +9,8 @@ import tty
 
 import pytest
 
-from airpulse_bridge import protocol as p
-from airpulse_bridge.link import Link, parse_port_url
+from airpulse_bridge.link import protocol as p
+from airpulse_bridge.link.transport import Link, parse_port_url
 
 
 @pytest.mark.parametrize('url,target,baud,kind', [

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from airpulse_bridge.plant import (
+from airpulse_bridge.sim.plant import (
     NOMINAL_AMPLITUDE_RAD,
     NOMINAL_FREQUENCY_HZ,
     Plant,
@@ -22,7 +22,7 @@ from airpulse_bridge.plant import (
     servo_step,
     star_phase_command,
 )
-from airpulse_bridge.sim_sensors import Imu
+from airpulse_bridge.sim.sensors import Imu
 
 DEG = math.pi / 180.0
 PAPER_ACC_MEAN_G, PAPER_ACC_STD_G, PAPER_ACC_PEAK_G = 1.594, 0.816, 5.475
@@ -178,7 +178,7 @@ def test_neutral_pulses_park_wings_and_nothing_is_nan():
 
 
 def test_servo_power_about_6_w_at_the_nominal_rhythm_and_idle_when_parked():
-    from airpulse_bridge.sim_sensors import PowerModel
+    from airpulse_bridge.sim.sensors import PowerModel
     plant = Plant()
     fly_open_loop(6.0, plant=plant)
     power = PowerModel().mean_power_of(plant)
@@ -190,7 +190,7 @@ def test_servo_power_about_6_w_at_the_nominal_rhythm_and_idle_when_parked():
 
 
 def test_imu_saturates_at_16_g_and_2000_dps_and_samples_at_its_rate():
-    from airpulse_bridge.sim_sensors import ACCEL_RANGE, GYRO_RANGE, Imu
+    from airpulse_bridge.sim.sensors import ACCEL_RANGE, GYRO_RANGE, Imu
     imu = Imu(rate_hz=250.0, seed=4)
     imu.accumulate((500.0, 0.0, -500.0), (100.0, -100.0, 0.0))
     s = imu.sample(0.004)
@@ -203,7 +203,7 @@ def test_imu_saturates_at_16_g_and_2000_dps_and_samples_at_its_rate():
 
 
 def test_imu_noise_and_bias_are_small_and_seeded():
-    from airpulse_bridge.sim_sensors import Imu
+    from airpulse_bridge.sim.sensors import Imu
     a = Imu(seed=7)
     b = Imu(seed=7)
     sa = [a.sample(0.01 * (k + 1)) for k in range(200) if not a.accumulate((0, 0, 9.81), (0, 0, 0))]

@@ -1,4 +1,4 @@
-"""Board link codec (airpulse_bridge.protocol, docs/protocol.md): round trips, vectors, errors."""
+"""Board link codec (airpulse_bridge.link.protocol, docs/protocol.md): round trips, vectors, errors."""
 
 import json
 import math
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from cobs import cobs
 
-from airpulse_bridge import protocol as p
+from airpulse_bridge.link import protocol as p
 
 VECTORS = Path(__file__).resolve().parents[2] / 'docs' / 'protocol-vectors.json'
 

@@ -14,7 +14,7 @@ import os
 import random
 import time
 
-from airpulse_bridge import protocol as p
+from airpulse_bridge.link import protocol as p
 
 N_FRAMES = int(os.environ.get('AIRPULSE_FUZZ_FRAMES', '1000000'))
 POOL = 4096

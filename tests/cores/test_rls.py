@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from airpulse_bridge.legacy_log import read_legacy_csv
+from airpulse_bringup.analysis.legacy_log import read_legacy_csv
 from airpulse_estimator.rls import HarmonicRLS
 
 SHARED = Path(__file__).resolve().parents[2].parent / 'shared'

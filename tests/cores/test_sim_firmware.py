@@ -1,6 +1,6 @@
 """Simulated board firmware (ROS-free): rates, arming, servo watchdog, ELRS override.
 
-Spoken through the project's codec (airpulse_bridge.protocol), as the host does.
+Spoken through the project's codec (airpulse_bridge.link.protocol), as the host does.
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from airpulse_bridge import protocol as proto
-from airpulse_bridge.sim_firmware import FirmwareConfig, SimFirmware
+from airpulse_bridge.link import protocol as proto
+from airpulse_bridge.sim.firmware import FirmwareConfig, SimFirmware
 
 
 class Host:

@@ -181,7 +181,7 @@ def test_yaw_turn_tracked(tmp_path, channel):
 
 def test_swap_to_separately_started_board(tmp_path):
     """The real-board swap: the same graph, only the bridge's port URL changes."""
-    from airpulse_bringup.graph import free_tcp_port
+    from airpulse_bringup.flight.graph import free_tcp_port
 
     port = free_tcp_port()
     board_domain = allocate_domain_id()
@@ -280,7 +280,7 @@ def test_sigint_stops_everything(tmp_path):
 
 def test_fly_refuses_to_arm_without_board_heartbeat(tmp_path):
     """`airpulse fly` against a port where no board answers: no arming, a clear message, exit 5."""
-    from airpulse_bringup.graph import free_tcp_port
+    from airpulse_bringup.flight.graph import free_tcp_port
 
     url = f'tcp://127.0.0.1:{free_tcp_port()}'   # nothing listens there
     run = Run(['fly', '--port', url, '--connect-timeout', '3', '--duration', '5', '--no-record'], tmp_path)

@@ -15,8 +15,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 
-from airpulse_bridge import protocol as p
-from airpulse_bridge.bridge_node import BoardBridge
+from airpulse_bridge.link import protocol as p
+from airpulse_bridge.link.bridge_node import BoardBridge
 from airpulse_msgs.msg import LinkStatus, PowerStatus, RcStatus, ServoCommand
 from airpulse_ros import COMMAND_QOS, STATE_QOS, ParameterRangeError
 from airpulse_ros.stamps import stamp_to_ns

@@ -230,7 +230,7 @@ def test_in_process_on_any_free_port(ros_context):
     port 0 takes any free port, and the status line shows every field, empty before data."""
     from rclpy.parameter import Parameter
 
-    from airpulse_bringup.ground_station_node import GroundStationNode
+    from airpulse_bringup.ground.ground_station_node import GroundStationNode
 
     node = GroundStationNode(context=ros_context.context,
                              parameter_overrides=[Parameter('port', value=0),

@@ -28,7 +28,7 @@ def flatten(prefix: str, value) -> dict:
 
 @pytest.mark.parametrize('config', ['sim', 'esp32'])
 def test_params_file_sections_are_declared_and_applied(config, tmp_path):
-    from airpulse_bringup.graph import node_class
+    from airpulse_bringup.flight.graph import node_class
 
     path = REPO / 'config' / f'{config}.yaml'
     data = yaml.safe_load(path.read_text())

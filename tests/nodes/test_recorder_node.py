@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
-from airpulse_bringup import bag
+from airpulse_bringup.recording import bag
 
 # Topics live under a namespace of this test run, so a graph of another test that happens to share
 # the ROS domain cannot add messages to them.
@@ -246,7 +246,7 @@ def test_sigint_with_a_listed_topic_only(ros_graph, tmp_path):
 def test_filters_and_bad_parameters(ros_context, tmp_path):
     from rclpy.parameter import Parameter
 
-    from airpulse_bringup.recorder_node import RecorderNode, adapted_qos, is_hidden
+    from airpulse_bringup.recording.recorder_node import RecorderNode, adapted_qos, is_hidden
     from airpulse_ros import ParameterRangeError
 
     def make(**params):
@@ -293,7 +293,7 @@ def test_best_effort_publisher_joining_downgrades_the_subscription(ros_context, 
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
     from sensor_msgs.msg import Imu
 
-    from airpulse_bringup.recorder_node import RecorderNode
+    from airpulse_bringup.recording.recorder_node import RecorderNode
 
     ctx = ros_context
     rec = RecorderNode(context=ctx.context, parameter_overrides=[

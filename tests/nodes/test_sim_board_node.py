@@ -16,7 +16,7 @@ import tty
 import numpy as np
 import pytest
 
-from airpulse_bridge import protocol as proto
+from airpulse_bridge.link import protocol as proto
 from airpulse_msgs.msg import SimGroundTruth
 from airpulse_ros import SENSOR_QOS, stamp_to_ns
 

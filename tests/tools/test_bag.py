@@ -15,7 +15,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.qos import qos_profile_sensor_data
 from rosbags.highlevel import AnyReader
 
-from airpulse_bringup import bag, msgdefs
+from airpulse_bringup.recording import bag, msgdefs
 
 T0 = 1_700_000_000_000_000_000
 

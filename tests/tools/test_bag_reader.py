@@ -2,7 +2,7 @@
 
 Also holds ``write_test_bag``, the synthetic-bag helper of the other tools tests
 (written with ``mcap`` + ``mcap_ros2.writer.Writer`` directly from plain dicts, fast;
-ros2msg schemas from :func:`airpulse_bringup.msgdefs.definition_text`).
+ros2msg schemas from :func:`airpulse_bringup.recording.msgdefs.definition_text`).
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from airpulse_bringup import bag_reader
-from airpulse_bringup.msgdefs import definition_text as msgdef
+from airpulse_bringup.recording import reader as bag_reader
+from airpulse_bringup.recording.msgdefs import definition_text as msgdef
 
 
 def write_test_bag(path: Path, topics: dict[str, tuple[str, list[tuple[int, dict]]]],
@@ -126,7 +126,7 @@ def test_truncated_split_file_reads_complete_part(tmp_path):
 
 def test_reads_a_bag_written_by_bag_writer(tmp_path):
     """Interoperability with the recorder's writer (rclpy messages, CDR, split files)."""
-    bag_mod = pytest.importorskip('airpulse_bringup.bag')
+    bag_mod = pytest.importorskip('airpulse_bringup.recording.bag')
     from airpulse_msgs.msg import CpgState
 
     path = tmp_path / 'rec'

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from airpulse_bringup.estimate_offline import CSV_COLUMNS, LEGACY_COLUMNS, main
+from airpulse_bringup.analysis.estimate_offline import CSV_COLUMNS, LEGACY_COLUMNS, main
 from airpulse_estimator.bench import synthetic_flight, tilt_error_rad
 
 SHARED = Path(__file__).resolve().parents[2].parent / 'shared'
@@ -25,7 +25,7 @@ def make_bag(path: Path, seconds=6.0, with_cpg=True, bad_rows=()):
     """A bag of a synthetic flight: imu/data_raw (+ cpg/state, baro/pressure) with known truth."""
     from sensor_msgs.msg import FluidPressure, Imu
 
-    from airpulse_bringup.bag import BagWriter
+    from airpulse_bringup.recording.bag import BagWriter
     from airpulse_msgs.msg import CpgState
     from airpulse_ros import ns_to_stamp
 
@@ -59,7 +59,7 @@ def make_bag(path: Path, seconds=6.0, with_cpg=True, bad_rows=()):
 
 
 def test_bag_in_bag_and_csv_out(tmp_path, capsys):
-    from airpulse_bringup.bag_reader import load_topics
+    from airpulse_bringup.recording.reader import load_topics
 
     fl = make_bag(tmp_path / 'flight', bad_rows=(100, 101))
     out_bag, out_csv = tmp_path / 'estimated', tmp_path / 'estimated.csv'
@@ -145,7 +145,7 @@ def test_bad_inputs_are_reported(tmp_path, capsys):
     assert 'broken.csv:3' in capsys.readouterr().err
     from std_msgs.msg import Float64
 
-    from airpulse_bringup.bag import BagWriter
+    from airpulse_bringup.recording.bag import BagWriter
 
     with BagWriter(tmp_path / 'other') as bag:
         bag.write_message('something', Float64(data=1.0), T0_NS)

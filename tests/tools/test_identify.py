@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from airpulse_bringup import identify as ident
+from airpulse_bringup.analysis import identify as ident
 from tests.tools.test_bag_reader import stamp, write_test_bag
 
 SHARED = Path(__file__).resolve().parents[2].parent / 'shared'
@@ -172,7 +172,7 @@ def test_paper_flight_log_pitch_offset_trial2():
 def test_imported_legacy_bag_gives_the_csv_result(tmp_path, capsys):
     """Works on imported legacy logs: `airpulse import-csv` then `airpulse identify` on the bag
     (attitude/setpoint -> legacy/attitude.pitch_slow; legacy/modulation.delta_s for G_u)."""
-    import_csv = pytest.importorskip('airpulse_bringup.import_csv')
+    import_csv = pytest.importorskip('airpulse_bringup.analysis.import_csv')
     bag = tmp_path / 'trial2'
     assert import_csv.main([str(LOG), str(bag)]) == 0
     capsys.readouterr()

@@ -17,7 +17,7 @@ import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
-from airpulse_bringup import import_csv
+from airpulse_bringup.analysis import import_csv
 
 G0 = 9.80665
 IMU = ('ax', 'ay', 'az', 'wx', 'wy', 'wz')
@@ -124,7 +124,7 @@ def test_imu_count_equals_complete_rows_and_rosbags_reads_everything(imported, c
 
 
 def test_prints_the_mounting_note(log_path, tmp_path, capsys):
-    from airpulse_bridge.legacy_log import MOUNTING_NOTE
+    from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE
 
     assert import_csv.main([str(log_path), str(tmp_path / 'b')]) == 0
     out = capsys.readouterr().out

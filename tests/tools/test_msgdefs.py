@@ -9,7 +9,7 @@ from mcap_ros2._dynamic import generate_dynamic
 from rclpy.serialization import serialize_message
 from rosbags.typesys import get_types_from_msg
 
-from airpulse_bringup import msgdefs
+from airpulse_bringup.recording import msgdefs
 
 AIRPULSE_TYPES = [
     'AttitudeEstimate', 'AttitudeSetpoint', 'ControllerStatus', 'CpgState', 'LinkStatus', 'Modulation',

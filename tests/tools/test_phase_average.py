@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from airpulse_bringup import phase_average as pa
+from airpulse_bringup.analysis import phase_average as pa
 from tests.tools.test_bag_reader import stamp, write_test_bag
 
 F0 = 3.25          # Hz, the paper's flapping frequency

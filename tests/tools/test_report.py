@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from airpulse_bringup import import_csv, report
+from airpulse_bringup.analysis import import_csv, report
 
 FIGURES = ('pitch.png', 'yaw.png', 'servo.png', 'power.png', 'accel.png')
 G0 = 9.80665
@@ -101,7 +101,7 @@ def make_sim_bag(path: Path, failsafe: tuple[float, float] | None = None) -> Non
     slow pitch 10 deg off for 1.5 s while the loop re-settles."""
     from sensor_msgs.msg import Imu
 
-    from airpulse_bringup.bag import BagWriter
+    from airpulse_bringup.recording.bag import BagWriter
     from airpulse_msgs.msg import (
         AttitudeEstimate,
         AttitudeSetpoint,
@@ -230,7 +230,7 @@ def test_settled_mask_definition():
 
 
 def test_bag_without_attitude_is_refused(tmp_path, capsys):
-    from airpulse_bringup.bag import BagWriter
+    from airpulse_bringup.recording.bag import BagWriter
     from airpulse_msgs.msg import PowerStatus
 
     with BagWriter(tmp_path / 'b') as w:

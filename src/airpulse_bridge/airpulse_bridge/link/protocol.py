@@ -547,6 +547,6 @@ def write_vectors(path) -> None:
         fh.write('\n')
 
 
-if __name__ == '__main__':  # python -m airpulse_bridge.protocol docs/protocol-vectors.json
+if __name__ == '__main__':  # python -m airpulse_bridge.link.protocol docs/protocol-vectors.json
     import sys
     write_vectors(sys.argv[1] if len(sys.argv) > 1 else 'docs/protocol-vectors.json')

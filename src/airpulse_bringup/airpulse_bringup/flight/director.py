@@ -27,7 +27,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from airpulse_bringup.graph import (
+from airpulse_bringup.flight.graph import (
     NODES,
     ComposedGraph,
     ProcessGraph,
@@ -328,7 +328,7 @@ def _finish_bag(bag: Path, args, code: int) -> int:
     if args.no_report:
         return code
     try:
-        from airpulse_bringup.report import write_report
+        from airpulse_bringup.analysis.report import write_report
 
         out = args.report_dir or bag / 'report'
         summary = write_report(bag, out)

@@ -3,12 +3,12 @@
 The paper's flights were logged by the robot's original ground station (paper
 Results "Demonstration of undulatory free flight", Fig. 5 F to M; format in
 ``../shared/data/README.md``). This command converts such a log into a bag of
-the same format the recorder writes (:class:`airpulse_bringup.bag.BagWriter`:
+the same format the recorder writes (:class:`airpulse_bringup.recording.bag.BagWriter`:
 rosbag2 layout, MCAP, ros2msg schemas, CDR), so a real flight can be replayed
 through our nodes (``imu/data_raw`` into the estimator), plotted
 (``airpulse report``) and analysed next to a simulated one.
 
-Parsing and the mounting quirk are :mod:`airpulse_bridge.legacy_log`'s
+Parsing and the mounting quirk are :mod:`airpulse_bringup.analysis.legacy_log`'s
 (:func:`read_legacy_csv`, whose :class:`LegacyLogError` names the line of a
 malformed file; exit status 2 here). The first data row (a start-up artefact)
 is dropped, as the reader does. Times are the ground station's receive times
@@ -137,15 +137,15 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
 
     ``summary['counts']`` maps each topic to its message count (``imu/data_raw``
     equals ``LegacyLog.rows``, the complete IMU rows). Raises
-    :class:`airpulse_bridge.legacy_log.LegacyLogError` for a malformed file
+    :class:`airpulse_bringup.analysis.legacy_log.LegacyLogError` for a malformed file
     (before anything is written) and FileExistsError if the bag exists.
     """
     from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import Imu
 
-    from airpulse_bridge.legacy_log import MOUNTING_NOTE, read_legacy_csv
-    from airpulse_bringup.bag import BagWriter
+    from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE, read_legacy_csv
+    from airpulse_bringup.recording.bag import BagWriter
     from airpulse_cpg.servo import LEFT_DEFAULT, RIGHT_DEFAULT
     from airpulse_msgs.msg import AttitudeEstimate, AttitudeSetpoint, Modulation, PowerStatus, ServoCommand
     from airpulse_ros.qos import COMMAND_QOS, SENSOR_QOS
@@ -350,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
                         help='keep the legacy gyro as logged (it wraps modulo 655.36 deg/s)')
     args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
 
-    from airpulse_bridge.legacy_log import LegacyLogError
+    from airpulse_bringup.analysis.legacy_log import LegacyLogError
 
     try:
         summary = convert(args.csv, args.bag, trial=args.trial, channel=args.channel,

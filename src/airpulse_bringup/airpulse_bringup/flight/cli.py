@@ -12,16 +12,19 @@ import sys
 
 # name -> (module:function, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    'sim': ('airpulse_bringup.flight:sim_main', 'fly the simulated robot closed-loop (the main job)'),
-    'fly': ('airpulse_bringup.flight:fly_main', 'fly the real board: the graph on --port URL'),
-    'run': ('airpulse_bringup.flight:run_main', 'start one node as `ros2 run` would'),
-    'import-csv': ('airpulse_bringup.import_csv:main', 'convert a legacy ground-station CSV to a bag'),
-    'report': ('airpulse_bringup.report:main', 'flight report figures and summary from a bag'),
-    'bag': ('airpulse_bringup.bag:main', 'bag utilities: `bag repair BAG`, `bag info BAG`'),
-    'estimate': ('airpulse_bringup.estimate_offline:main', 'the estimator offline over a flight'),
-    'phase-average': ('airpulse_bringup.phase_average:main', 'wingbeat phase-averaged waveform of a topic'),
-    'identify': ('airpulse_bringup.identify:main', 'closed-loop continuous-time OE identification'),
-    'bench': ('airpulse_bringup.bench:main', 'benchmarks (`airpulse bench list`)'),
+    'sim': ('airpulse_bringup.flight.director:sim_main',
+            'fly the simulated robot closed-loop (the main job)'),
+    'fly': ('airpulse_bringup.flight.director:fly_main', 'fly the real board: the graph on --port URL'),
+    'run': ('airpulse_bringup.flight.director:run_main', 'start one node as `ros2 run` would'),
+    'import-csv': ('airpulse_bringup.analysis.import_csv:main',
+                   'convert a legacy ground-station CSV to a bag'),
+    'report': ('airpulse_bringup.analysis.report:main', 'flight report figures and summary from a bag'),
+    'bag': ('airpulse_bringup.recording.bag:main', 'bag utilities: `bag repair BAG`, `bag info BAG`'),
+    'estimate': ('airpulse_bringup.analysis.estimate_offline:main', 'the estimator offline over a flight'),
+    'phase-average': ('airpulse_bringup.analysis.phase_average:main',
+                      'wingbeat phase-averaged waveform of a topic'),
+    'identify': ('airpulse_bringup.analysis.identify:main', 'closed-loop continuous-time OE identification'),
+    'bench': ('airpulse_bringup.benches.bench:main', 'benchmarks (`airpulse bench list`)'),
 }
 
 

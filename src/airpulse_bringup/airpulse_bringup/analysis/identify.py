@@ -730,7 +730,7 @@ _LEGACY = {
 
 
 def _load_csv(path, axis, input_kind, start, end):
-    from airpulse_bridge.legacy_log import read_legacy_csv
+    from airpulse_bringup.analysis.legacy_log import read_legacy_csv
 
     log = read_legacy_csv(path)
     vin, yout = _LEGACY[(axis, input_kind)]
@@ -746,7 +746,7 @@ def _load_csv(path, axis, input_kind, start, end):
 
 
 def _first_series(path, options):
-    from airpulse_bringup import bag_reader
+    from airpulse_bringup.recording import reader as bag_reader
 
     names = {n.lstrip('/') for n in bag_reader.topic_names(path)}
     for topic, fld in options:
@@ -779,7 +779,7 @@ def _load_bag(path, axis, input_kind, start, end):
     units_in = 'deg'
     star = False
     if input_kind == 'command':
-        from airpulse_bringup import bag_reader
+        from airpulse_bringup.recording import reader as bag_reader
 
         _, ch = bag_reader.series(path, itopic, 'channel')
         star = bool(len(ch) and np.median(ch) == 1)       # Modulation.CHANNEL_STAR

@@ -154,7 +154,7 @@ def default_data_dir() -> Path:
     env = os.environ.get('AIRPULSE_DATA')
     if env:
         return Path(env)
-    return Path(__file__).resolve().parents[3].parent / 'shared' / 'data'
+    return Path(__file__).resolve().parents[4].parent / 'shared' / 'data'
 
 
 @dataclass
@@ -826,7 +826,7 @@ class Plant:
 
     def servo_power_estimate(self) -> float:
         """Mean servo power [W] of the sim_sensors power model over the last cycle."""
-        from airpulse_bridge.sim_sensors import PowerModel
+        from airpulse_bridge.sim.sensors import PowerModel
         return PowerModel().mean_power_of(self)
 
     def state(self) -> PlantState:

@@ -260,7 +260,7 @@ def phase_average(t, x, cycle_starts, cycles: int | None = 40, n_points: int = 2
 
 # ----------------------------------------------------------------------------- bags
 def _series(path, topic, fld):
-    from airpulse_bringup import bag_reader
+    from airpulse_bringup.recording import reader as bag_reader
 
     try:
         t, s, x = bag_reader.series(path, topic, 'header.stamp', fld)
@@ -279,7 +279,7 @@ def load_bag_signal(path, topic: str, fld: str, phase_source: str = 'auto', wing
     wingbeat boundaries from ``cpg/state`` (``phase_<wing>``) or, when absent (or
     ``phase_source='servo'``), ``servo/command`` ``angle[0|1]``. Times are header
     stamps when the messages carry them, else log times."""
-    from airpulse_bringup import bag_reader
+    from airpulse_bringup.recording import reader as bag_reader
 
     names = {n.lstrip('/') for n in bag_reader.topic_names(path)}
     t, x = _series(path, topic, fld)
@@ -376,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
         print('airpulse phase-average: --points must be >= 8', file=sys.stderr)
         return 2
     try:
-        from airpulse_bringup.bag_reader import BagReadError
+        from airpulse_bringup.recording.reader import BagReadError
 
         t, x, starts, src = load_bag_signal(args.bag, args.topic, args.field, args.phase_source, args.wing,
                                             args.servo_crossing)

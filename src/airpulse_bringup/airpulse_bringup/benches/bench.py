@@ -13,9 +13,9 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     'estimator': ('airpulse_estimator.bench:main',
                   'Madgwick and Madgwick+RLS cost and accuracy vs imufusion and ahrs'),
     'cpg': ('airpulse_cpg.bench:main', 'servo/command timing jitter at 100 Hz and 1 kHz'),
-    'plant': ('airpulse_bridge.plant_bench:main', 'simulated-board plant speed vs real time'),
-    'recorder': ('airpulse_bringup.recorder_bench:main', 'recorder sustained rate with the IMU at 1 kHz'),
-    'latency': ('airpulse_bringup.latency_bench:main',
+    'plant': ('airpulse_bringup.benches.plant:main', 'simulated-board plant speed vs real time'),
+    'recorder': ('airpulse_bringup.benches.recorder:main', 'recorder sustained rate with the IMU at 1 kHz'),
+    'latency': ('airpulse_bringup.benches.latency:main',
                 'IMU-in to SERVO_CMD-out latency, both process models'),
 }
 

@@ -8,7 +8,7 @@ monitoring" (Methods, "Fabrication of robot components": the ESP32 supports
    ``foxglove.websocket.v1``) bound to ``host:port`` (127.0.0.1:8765 by
    default) that relays every topic of the graph as a channel with message
    encoding ``cdr`` and schema encoding ``ros2msg`` (the full concatenated
-   definition from :mod:`airpulse_bringup.msgdefs`), exactly as
+   definition from :mod:`airpulse_bringup.recording.msgdefs`), exactly as
    ``foxglove_bridge`` does on a ROS machine. Messages come from raw
    subscriptions (the CDR bytes are forwarded, never decoded and re-encoded);
    topics that appear later are picked up by a periodic graph scan. The QoS of
@@ -171,9 +171,9 @@ class GroundStationNode(Node):
         self._classes: dict[str, type] = {}
 
         try:
-            from airpulse_bringup.msgdefs import definition_text
+            from airpulse_bringup.recording.msgdefs import definition_text
         except ImportError as exc:  # the schema module is required for Foxglove to decode
-            raise RuntimeError(f'ground_station needs airpulse_bringup.msgdefs: {exc}') from exc
+            raise RuntimeError(f'ground_station needs airpulse_bringup.recording.msgdefs: {exc}') from exc
         self._definition_text = definition_text
 
         self._fox = foxglove.Context()

@@ -8,7 +8,7 @@ The port is a URL, as MAVROS users write it (architecture note, "Conventions"):
 - ``loop://`` and the other pyserial URL handlers (``socket://``, ``rfc2217://``, ``spy://``).
 
 :class:`Link` opens the port, reads in its own thread, decodes frames with
-:class:`airpulse_bridge.protocol.Decoder` and hands the decoded messages with
+:class:`airpulse_bridge.link.protocol.Decoder` and hands the decoded messages with
 their host arrival time (``time.monotonic_ns()`` right after the read) to a
 callback. :meth:`Link.send` writes frames from any thread. When the port fails
 or vanishes (USB unplugged, pty closed, TCP peer gone) the thread closes it and
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import serial
 
-from airpulse_bridge import protocol
+from airpulse_bridge.link import protocol
 
 DEFAULT_BAUDRATE = 921600
 PYSERIAL_SCHEMES = ('socket', 'loop', 'rfc2217', 'spy', 'hwgrep', 'alt', 'cp2110')

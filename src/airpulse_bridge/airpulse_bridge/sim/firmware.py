@@ -2,9 +2,9 @@
 
 :class:`SimFirmware` is what runs on the simulated ESP32: it decodes the
 host's frames (HEARTBEAT, SERVO_CMD) with the project's codec
-(:mod:`airpulse_bridge.protocol`, docs/protocol.md), drives the physics
-plant (:mod:`airpulse_bridge.plant`) with the servo pulses, samples the
-simulated sensors (:mod:`airpulse_bridge.sim_sensors`) at their rates and
+(:mod:`airpulse_bridge.link.protocol`, docs/protocol.md), drives the physics
+plant (:mod:`airpulse_bridge.sim.plant`) with the servo pulses, samples the
+simulated sensors (:mod:`airpulse_bridge.sim.sensors`) at their rates and
 returns the board's frames (IMU, MAG, BARO, POWER, RC, HEARTBEAT, TEXT) as
 bytes for whatever transport carries them (pty, TCP, a test).
 
@@ -60,9 +60,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from airpulse_bridge import protocol as proto
-from airpulse_bridge.plant import NOMINAL_AMPLITUDE_RAD, NOMINAL_FREQUENCY_HZ, Plant, PlantParams
-from airpulse_bridge.sim_sensors import Barometer, Imu, Magnetometer, PowerModel
+from airpulse_bridge.link import protocol as proto
+from airpulse_bridge.sim.plant import NOMINAL_AMPLITUDE_RAD, NOMINAL_FREQUENCY_HZ, Plant, PlantParams
+from airpulse_bridge.sim.sensors import Barometer, Imu, Magnetometer, PowerModel
 
 FIRMWARE_VERSION = 'airpulse-sim-1'
 

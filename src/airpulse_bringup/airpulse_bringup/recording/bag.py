@@ -7,7 +7,7 @@ Architecture note, "Recording": a bag is a directory in rosbag2's layout::
     <bag>/<bag>_1.mcap ...     further files when split by size or duration
 
 Each MCAP file has one ``ros2msg`` schema per type (the full concatenated
-definition of :mod:`airpulse_bringup.msgdefs`), one channel per topic with
+definition of :mod:`airpulse_bringup.recording.msgdefs`), one channel per topic with
 ``offered_qos_profiles`` (and ``topic_type_hash``) metadata, zstd-compressed
 chunks and a summary section. Chunks are closed by size (``chunk_size``) and
 by age (``chunk_duration_s``, measured both in log time and on the wall clock),
@@ -39,7 +39,7 @@ from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from airpulse_bringup import msgdefs
+from airpulse_bringup.recording import msgdefs
 
 __all__ = [
     'BagError', 'BagWriter', 'DEFAULT_CHUNK_DURATION_S', 'DEFAULT_CHUNK_SIZE', 'METADATA_VERSION',
@@ -69,7 +69,8 @@ def _library() -> str:
         mcap_version = version('mcap')
     except Exception:  # pragma: no cover
         mcap_version = 'unknown'
-    return f'airpulse_bringup.bag (rosbag2 layout, ros_distro {ROS_DISTRO}); python mcap {mcap_version}'
+    return (f'airpulse_bringup.recording.bag (rosbag2 layout, ros_distro {ROS_DISTRO}); '
+            f'python mcap {mcap_version}')
 
 
 def _type_from_class(msg: Any) -> str:

@@ -35,7 +35,7 @@ CASES = [  # (process model, imu rate, cpg mode)
 
 
 def measure(composed: bool, imu_rate: int, cpg_mode: str, duration: float, work: Path) -> dict:
-    from airpulse_bringup.flight import fly_graph
+    from airpulse_bringup.flight.director import fly_graph
 
     log = work / f'latency-{"composed" if composed else "process"}-{imu_rate}-{cpg_mode}.csv'
     args = argparse.Namespace(

@@ -32,18 +32,18 @@ from pathlib import Path
 
 import yaml
 
-REPO_CONFIG = Path(__file__).resolve().parent.parent / 'config'
+REPO_CONFIG = Path(__file__).resolve().parents[2] / 'config'
 
 # executable -> (package, node module). The node class is the rclpy Node
 # subclass defined in the module (one per module, as in ros2/demos).
 NODES: dict[str, tuple[str, str]] = {
-    'sim_board': ('airpulse_bridge', 'airpulse_bridge.sim_board_node'),
-    'board_bridge': ('airpulse_bridge', 'airpulse_bridge.bridge_node'),
+    'sim_board': ('airpulse_bridge', 'airpulse_bridge.sim.sim_board_node'),
+    'board_bridge': ('airpulse_bridge', 'airpulse_bridge.link.bridge_node'),
     'estimator': ('airpulse_estimator', 'airpulse_estimator.estimator_node'),
     'attitude_controller': ('airpulse_controller', 'airpulse_controller.controller_node'),
     'star_cpg': ('airpulse_cpg', 'airpulse_cpg.cpg_node'),
-    'recorder': ('airpulse_bringup', 'airpulse_bringup.recorder_node'),
-    'ground_station': ('airpulse_bringup', 'airpulse_bringup.ground_station_node'),
+    'recorder': ('airpulse_bringup', 'airpulse_bringup.recording.recorder_node'),
+    'ground_station': ('airpulse_bringup', 'airpulse_bringup.ground.ground_station_node'),
 }
 
 

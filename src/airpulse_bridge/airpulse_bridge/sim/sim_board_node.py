@@ -1,8 +1,8 @@
 """``sim_board``: the simulated AirPulse board as a ROS 2 node.
 
-A thin layer over :class:`airpulse_bridge.sim_firmware.SimFirmware` (the
-board's firmware behaviours, the physics plant of :mod:`airpulse_bridge.plant`
-and the sensors of :mod:`airpulse_bridge.sim_sensors`). It serves the board
+A thin layer over :class:`airpulse_bridge.sim.firmware.SimFirmware` (the
+board's firmware behaviours, the physics plant of :mod:`airpulse_bridge.sim.plant`
+and the sensors of :mod:`airpulse_bridge.sim.sensors`). It serves the board
 link protocol (docs/protocol.md) exactly as the ESP32 does, so the host's
 ``board_bridge`` connects to it with its ``port`` URL and nothing downstream
 knows the difference (architecture note, "The graph").
@@ -32,7 +32,7 @@ Time
   watchdog trips, instead of flying on stale pulses.
   Sensors sample on the physics time, so IMU samples are exactly one period
   of physics apart while their stamps stay on the wall clock (see
-  :mod:`airpulse_bridge.sim_firmware`, "Simulation-only behaviours"; the
+  :mod:`airpulse_bridge.sim.firmware`, "Simulation-only behaviours"; the
   estimator should use ``constant_dt`` = the IMU period). ``lockstep`` false
   gives a free-running real-time board.
 - Hand launch (``hold_until_armed``): held at the initial pose until armed
@@ -72,9 +72,9 @@ from urllib.parse import urlparse
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from airpulse_bridge import protocol as proto
-from airpulse_bridge.plant import PlantParams, ServoCalibration
-from airpulse_bridge.sim_firmware import FirmwareConfig, SimFirmware
+from airpulse_bridge.link import protocol as proto
+from airpulse_bridge.sim.firmware import FirmwareConfig, SimFirmware
+from airpulse_bridge.sim.plant import PlantParams, ServoCalibration
 from airpulse_msgs.msg import SimGroundTruth
 from airpulse_ros import SENSOR_QOS, ns_to_stamp, run_node
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters

@@ -13,7 +13,7 @@ INPUT
   to the IMU stamp, when within ``rls_cpg_timeout`` of it and armed),
   ``baro/pressure`` gives ``altitude``. Sample time = the message header stamp.
 - a legacy ground-station CSV (``*.csv``, read by
-  :mod:`airpulse_bridge.legacy_log`): the documented mounting is applied
+  :mod:`airpulse_bringup.analysis.legacy_log`): the documented mounting is applied
   (printed), the gyro's int16 wrap-around is undone against the onboard
   angles (``--no-unwrap`` to keep it as logged), time = receive time. The
   board's own 6-axis pitch and RLS pitch are written beside ours for
@@ -24,7 +24,7 @@ OUTPUT
   :data:`CSV_COLUMNS` (plus ``legacy_pitch``, ``legacy_pitch_slow``,
   ``legacy_roll``, ``legacy_roll_slow`` for a legacy input). Blank = not
   available (never NaN).
-- anything else: a bag directory (:class:`airpulse_bringup.bag.BagWriter`)
+- anything else: a bag directory (:class:`airpulse_bringup.recording.bag.BagWriter`)
   with ``attitude`` (airpulse_msgs/AttitudeEstimate), ``imu/data``
   (sensor_msgs/Imu) and ``altitude`` (geometry_msgs/PointStamped) at the IMU
   stamps; ``--csv PATH`` writes the CSV too.
@@ -138,7 +138,7 @@ class Flight:
 
 
 def read_legacy(path: Path, unwrap: bool = True) -> Flight:
-    from airpulse_bridge.legacy_log import MOUNTING_NOTE, LegacyLogError, read_legacy_csv
+    from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE, LegacyLogError, read_legacy_csv
 
     try:
         log = read_legacy_csv(path)
@@ -172,7 +172,7 @@ def _stamp_s(stamp) -> float:
 
 
 def read_bag(path: Path) -> Flight:
-    from airpulse_bringup.bag_reader import BagReadError, read_messages, topic_names
+    from airpulse_bringup.recording.reader import BagReadError, read_messages, topic_names
 
     try:
         names = {n.lstrip('/') for n in topic_names(path)}
@@ -335,7 +335,7 @@ def write_bag(path: Path, result: RunResult, p: dict[str, Any]) -> dict[str, int
     from geometry_msgs.msg import PointStamped
     from sensor_msgs.msg import Imu
 
-    from airpulse_bringup.bag import BagWriter
+    from airpulse_bringup.recording.bag import BagWriter
     from airpulse_msgs.msg import AttitudeEstimate
     from airpulse_ros import COMMAND_QOS, SENSOR_QOS, ns_to_stamp
 

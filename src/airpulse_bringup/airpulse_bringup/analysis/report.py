@@ -62,7 +62,7 @@ from typing import Any
 
 import numpy as np
 
-from airpulse_bringup import bag_reader
+from airpulse_bringup.recording import reader as bag_reader
 
 G0 = 9.80665
 SETTLE_S = 2.0

@@ -1,8 +1,8 @@
 """``board_bridge``: the host side of the board link (docs/protocol.md) as a ROS 2 node.
 
-Thin layer over the ROS-free cores :mod:`airpulse_bridge.protocol` (codec),
-:mod:`airpulse_bridge.link` (self-healing port thread on pyserial's
-``serial_for_url``) and :mod:`airpulse_bridge.board_clock` (board µs clock ->
+Thin layer over the ROS-free cores :mod:`airpulse_bridge.link.protocol` (codec),
+:mod:`airpulse_bridge.link.transport` (self-healing port thread on pyserial's
+``serial_for_url``) and :mod:`airpulse_bridge.link.board_clock` (board µs clock ->
 host time). The board is the paper's flight board (Methods, "Fabrication of
 robot components"): ICM-42688-P IMU, BMM350 magnetometer, BMP390L barometer,
 INA219 per-servo current, two PWM wing servos, ELRS override; or ``sim_board``.
@@ -52,9 +52,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 
-from airpulse_bridge import protocol as proto
-from airpulse_bridge.board_clock import BoardClock
-from airpulse_bridge.link import DEFAULT_BAUDRATE, Link, parse_port_url
+from airpulse_bridge.link import protocol as proto
+from airpulse_bridge.link.board_clock import BoardClock
+from airpulse_bridge.link.transport import DEFAULT_BAUDRATE, Link, parse_port_url
 from airpulse_msgs.msg import LinkStatus, PowerStatus, RcStatus, ServoCommand
 from airpulse_ros import COMMAND_QOS, SENSOR_QOS, STATE_QOS, run_node
 from airpulse_ros.params import Param, declare_parameters

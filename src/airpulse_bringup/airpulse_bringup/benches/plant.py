@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from airpulse_bridge.plant import (
+from airpulse_bridge.sim.plant import (
     NOMINAL_AMPLITUDE_RAD,
     NOMINAL_FREQUENCY_HZ,
     Plant,
@@ -25,7 +25,7 @@ from airpulse_bridge.plant import (
     default_data_dir,
     star_phase_command,
 )
-from airpulse_bridge.sim_sensors import Imu, PowerModel
+from airpulse_bridge.sim.sensors import Imu, PowerModel
 
 TARGET_SPEED = 50.0
 G = 9.81
@@ -80,7 +80,7 @@ def run(duration: float, dt: float) -> dict:
 def flight_log_stats() -> dict | None:
     """The same statistics of the real flight (None if the log is unavailable)."""
     try:
-        from airpulse_bridge.legacy_log import read_legacy_csv
+        from airpulse_bringup.analysis.legacy_log import read_legacy_csv
 
         log = read_legacy_csv(default_data_dir() / 'flight_logs' / 'pitch_offset_trial2.csv')
         _, acc = log.body_accel_mps2()
