@@ -24,7 +24,9 @@ VENV_BIN = Path(sys.executable).parent
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
 
-_DOMAIN_LOW, _DOMAIN_HIGH = 1, 101   # Fast DDS default port mapping stays valid up to 232
+# Fast DDS default port mapping stays valid up to 232. AIRPULSE_TEST_DOMAINS=LOW-HIGH
+# confines one test run to its own range (several runs side by side on one machine).
+_DOMAIN_LOW, _DOMAIN_HIGH = (int(x) for x in os.environ.get('AIRPULSE_TEST_DOMAINS', '1-101').split('-'))
 _domain_counter = [0]
 
 
@@ -179,7 +181,7 @@ class RosGraph(RosContext):
 
     @staticmethod
     def _signal(proc: subprocess.Popen, sig) -> None:
-        from airpulse_bringup.graph import signal_group
+        from airpulse_bringup.flight.graph import signal_group
 
         signal_group(proc, sig)
 
