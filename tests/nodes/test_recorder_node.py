@@ -24,7 +24,8 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
-from airpulse_bringup.recording import bag
+from airpulse_bringup.recording import cli as bag_cli
+from airpulse_bringup.recording import reader, repair
 
 # Topics live under a namespace of this test run, so a graph of another test that happens to share
 # the ROS domain cannot add messages to them.
@@ -119,7 +120,7 @@ def _rosbags(path):
 
 def _mcap_ros2(path):
     out: dict[str, list] = {}
-    for f in bag.bag_files(path):
+    for f in reader.bag_files(path):
         with open(f, 'rb') as stream:
             for _schema, channel, message, msg in make_reader(
                     stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
@@ -210,7 +211,7 @@ def test_sigkill_leaves_all_but_the_last_second_and_repair_restores_metadata(ros
     assert not (path / 'metadata.yaml').exists()
 
     lines = []
-    meta = bag.repair(path, log=lines.append)
+    meta = repair.repair(path, log=lines.append)
     assert 'recovered' in lines[0]
     assert _meta(path) == meta
     got = _rosbags(path)
@@ -224,7 +225,7 @@ def test_sigkill_leaves_all_but_the_last_second_and_repair_restores_metadata(ros
     assert killed_ns - stamps[-1] < 1.6e9, (killed_ns - stamps[-1]) / 1e9
     assert len(imu) >= 100
     assert sum(len(v) for v in _mcap_ros2(path).values()) == meta['message_count']
-    assert bag.main(['info', str(path)]) == 0
+    assert bag_cli.main(['info', str(path)]) == 0
 
 
 def test_sigint_with_a_listed_topic_only(ros_graph, tmp_path):

@@ -15,7 +15,8 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.qos import qos_profile_sensor_data
 from rosbags.highlevel import AnyReader
 
-from airpulse_bringup.recording import bag, msgdefs
+from airpulse_bringup.recording import cli as bag_cli
+from airpulse_bringup.recording import msgdefs, reader, repair, writer
 
 T0 = 1_700_000_000_000_000_000
 
@@ -37,7 +38,7 @@ def _modulation(i):
 
 
 def _write_sample(path, n=300, period_ns=10_000_000, **kw):
-    with bag.BagWriter(path, **kw) as w:
+    with writer.BagWriter(path, **kw) as w:
         w.add_topic('imu/data_raw', 'sensor_msgs/msg/Imu', [qos_profile_sensor_data])
         for i in range(n):
             t = T0 + i * period_ns
@@ -133,8 +134,8 @@ def test_chunks_hold_at_most_chunk_duration_of_log_time(tmp_path):
 
 def test_open_chunk_flushed_after_wall_clock_age(tmp_path, monkeypatch):
     clock = [100.0]
-    monkeypatch.setattr(bag.time, 'monotonic', lambda: clock[0])
-    w = bag.BagWriter(tmp_path / 'w', chunk_duration_s=1.0)
+    monkeypatch.setattr(writer.time, 'monotonic', lambda: clock[0])
+    w = writer.BagWriter(tmp_path / 'w', chunk_duration_s=1.0)
     w.write_message('imu/data_raw', _imu(0), T0)
     size_before = (tmp_path / 'w' / 'w_0.mcap').stat().st_size
     assert not w.flush_if_due()
@@ -165,7 +166,7 @@ def test_split_by_size_and_by_duration(tmp_path):
 
 def _crashed_copy(tmp_path, truncate_extra: int):
     """A bag whose writer 'died' without close: a byte copy of its file at that moment."""
-    w = bag.BagWriter(tmp_path / 'live', chunk_duration_s=1.0)
+    w = writer.BagWriter(tmp_path / 'live', chunk_duration_s=1.0)
     for i in range(250):  # 2.5 s at 100 Hz: chunks closed at 1 s and 2 s, 0.5 s open
         w.write_message('imu/data_raw', _imu(i), T0 + i * 10_000_000)
         if i % 10 == 0:
@@ -182,10 +183,10 @@ def _crashed_copy(tmp_path, truncate_extra: int):
 def test_repair_after_crash_recovers_all_closed_chunks(tmp_path, garbage):
     dead = _crashed_copy(tmp_path, garbage)
     assert not (dead / 'metadata.yaml').exists()
-    with pytest.raises(bag.BagError, match='repair'):
-        bag.info(dead)
+    with pytest.raises(reader.BagError, match='repair'):
+        reader.info(dead)
     lines = []
-    meta = bag.repair(dead, log=lines.append)
+    meta = repair.repair(dead, log=lines.append)
     assert 'recovered' in lines[0]
     counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
     # everything up to the last closed chunk (log time < 2 s) survives, the open chunk is lost
@@ -202,7 +203,7 @@ def test_repair_mid_chunk_truncation_and_complete_bag(tmp_path):
     path = tmp_path / 'full'
     n_imu, n_mod = _write_sample(path, n=500)
     meta_before = _meta(path)
-    assert bag.repair(path, log=lambda s: None) == meta_before  # complete bag: unchanged
+    assert repair.repair(path, log=lambda s: None) == meta_before  # complete bag: unchanged
     # cut the file inside its third chunk
     data = (path / 'full_0.mcap').read_bytes()
     with open(path / 'full_0.mcap', 'rb') as f:
@@ -212,7 +213,7 @@ def test_repair_mid_chunk_truncation_and_complete_bag(tmp_path):
     assert len(chunks) >= 4
     (path / 'full_0.mcap').write_bytes(data[:third.chunk_start_offset + third.chunk_length // 2])
     (path / 'metadata.yaml').unlink()
-    meta = bag.repair(path, log=lambda s: None)
+    meta = repair.repair(path, log=lambda s: None)
     assert 0 < meta['message_count'] < n_imu + n_mod
     assert meta['message_count'] == sum(len(v) for v in _rosbags_read(path).values())
 
@@ -220,19 +221,19 @@ def test_repair_mid_chunk_truncation_and_complete_bag(tmp_path):
 def test_info_and_command(tmp_path, capsys):
     path = tmp_path / 'i'
     _write_sample(path, n=100)
-    assert bag.main(['info', str(path)]) == 0
+    assert bag_cli.main(['info', str(path)]) == 0
     out = capsys.readouterr().out
     assert '/imu/data_raw' in out and 'sensor_msgs/msg/Imu' in out and 'Messages:          134' in out
-    assert bag.main(['repair', str(path)]) == 0
+    assert bag_cli.main(['repair', str(path)]) == 0
     assert 'complete' in capsys.readouterr().out
-    assert bag.main(['info', str(tmp_path / 'missing')]) == 1
-    assert 'no bag' in capsys.readouterr().err
-    messages = list(bag.read_messages(path, topics=['imu/data_raw']))
+    assert bag_cli.main(['info', str(tmp_path / 'missing')]) == 1
+    assert 'no such bag' in capsys.readouterr().err
+    messages = list(reader.read_cdr_messages(path, topics=['imu/data_raw']))
     assert len(messages) == 100 and messages[0][1] == 'sensor_msgs/msg/Imu' and messages[0][3] == T0
 
 
 def test_bad_use_is_refused(tmp_path):
-    with bag.BagWriter(tmp_path / 'e') as w:
+    with writer.BagWriter(tmp_path / 'e') as w:
         w.add_topic('/a', 'std_msgs/String')
         w.add_topic('a', 'std_msgs/msg/String')  # same topic, same type: no-op
         with pytest.raises(ValueError, match='already recorded as std_msgs/msg/String'):
@@ -241,17 +242,17 @@ def test_bad_use_is_refused(tmp_path):
             w.write('/b', b'\x00\x01\x00\x00', T0)
         with pytest.raises(ValueError, match='pkg/msg/Type'):
             w.add_topic('/c', 'Imu')
-    with pytest.raises(bag.BagError, match='closed'):
+    with pytest.raises(reader.BagError, match='closed'):
         w.write('/a', b'', T0)
     with pytest.raises(FileExistsError):
-        bag.BagWriter(tmp_path / 'e')
+        writer.BagWriter(tmp_path / 'e')
     with pytest.raises(ValueError, match='compression'):
-        bag.BagWriter(tmp_path / 'f', compression='gzip')
-    assert bag.main(['repair', str(tmp_path / 'nothing')]) == 1
+        writer.BagWriter(tmp_path / 'f', compression='gzip')
+    assert bag_cli.main(['repair', str(tmp_path / 'nothing')]) == 1
 
 
 def test_unknown_type_recorded_without_definition(tmp_path, capsys):
-    with bag.BagWriter(tmp_path / 'u') as w:
+    with writer.BagWriter(tmp_path / 'u') as w:
         w.add_topic('/x', 'nosuch_msgs/msg/Thing')
         w.write('/x', b'\x00\x01\x00\x00\x01\x02', T0)
     assert 'nosuch_msgs/msg/Thing' in capsys.readouterr().err

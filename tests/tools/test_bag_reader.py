@@ -95,13 +95,13 @@ def test_single_mcap_file_and_errors(tmp_path):
     bag, _ = _bag(tmp_path, 1)
     single = next(bag.glob('*.mcap'))
     assert len(list(bag_reader.read_messages(single, 'attitude'))) == 50
-    with pytest.raises(bag_reader.BagReadError, match='no field'):
+    with pytest.raises(bag_reader.BagError, match='no field'):
         bag_reader.series(bag, 'attitude', 'no_such_field')
-    with pytest.raises(bag_reader.BagReadError, match='no messages on topic'):
+    with pytest.raises(bag_reader.BagError, match='no messages on topic'):
         bag_reader.series(bag, 'cpg/state', 'phase_left')
-    with pytest.raises(bag_reader.BagReadError, match='no such bag'):
+    with pytest.raises(bag_reader.BagError, match='no such bag'):
         list(bag_reader.read_messages(tmp_path / 'nope'))
-    with pytest.raises(bag_reader.BagReadError, match='bad field path'):
+    with pytest.raises(bag_reader.BagError, match='bad field path'):
         bag_reader.get_field(object(), 'a..b')
 
 
@@ -126,7 +126,7 @@ def test_truncated_split_file_reads_complete_part(tmp_path):
 
 def test_reads_a_bag_written_by_bag_writer(tmp_path):
     """Interoperability with the recorder's writer (rclpy messages, CDR, split files)."""
-    bag_mod = pytest.importorskip('airpulse_bringup.recording.bag')
+    from airpulse_bringup.recording import writer as bag_mod
     from airpulse_msgs.msg import CpgState
 
     path = tmp_path / 'rec'

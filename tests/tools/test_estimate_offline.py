@@ -25,7 +25,7 @@ def make_bag(path: Path, seconds=6.0, with_cpg=True, bad_rows=()):
     """A bag of a synthetic flight: imu/data_raw (+ cpg/state, baro/pressure) with known truth."""
     from sensor_msgs.msg import FluidPressure, Imu
 
-    from airpulse_bringup.recording.bag import BagWriter
+    from airpulse_bringup.recording.writer import BagWriter
     from airpulse_msgs.msg import CpgState
     from airpulse_ros import ns_to_stamp
 
@@ -145,7 +145,7 @@ def test_bad_inputs_are_reported(tmp_path, capsys):
     assert 'broken.csv:3' in capsys.readouterr().err
     from std_msgs.msg import Float64
 
-    from airpulse_bringup.recording.bag import BagWriter
+    from airpulse_bringup.recording.writer import BagWriter
 
     with BagWriter(tmp_path / 'other') as bag:
         bag.write_message('something', Float64(data=1.0), T0_NS)

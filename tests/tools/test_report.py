@@ -101,7 +101,7 @@ def make_sim_bag(path: Path, failsafe: tuple[float, float] | None = None) -> Non
     slow pitch 10 deg off for 1.5 s while the loop re-settles."""
     from sensor_msgs.msg import Imu
 
-    from airpulse_bringup.recording.bag import BagWriter
+    from airpulse_bringup.recording.writer import BagWriter
     from airpulse_msgs.msg import (
         AttitudeEstimate,
         AttitudeSetpoint,
@@ -230,7 +230,7 @@ def test_settled_mask_definition():
 
 
 def test_bag_without_attitude_is_refused(tmp_path, capsys):
-    from airpulse_bringup.recording.bag import BagWriter
+    from airpulse_bringup.recording.writer import BagWriter
     from airpulse_msgs.msg import PowerStatus
 
     with BagWriter(tmp_path / 'b') as w:

@@ -24,7 +24,7 @@ OUTPUT
   :data:`CSV_COLUMNS` (plus ``legacy_pitch``, ``legacy_pitch_slow``,
   ``legacy_roll``, ``legacy_roll_slow`` for a legacy input). Blank = not
   available (never NaN).
-- anything else: a bag directory (:class:`airpulse_bringup.recording.bag.BagWriter`)
+- anything else: a bag directory (:class:`airpulse_bringup.recording.writer.BagWriter`)
   with ``attitude`` (airpulse_msgs/AttitudeEstimate), ``imu/data``
   (sensor_msgs/Imu) and ``altitude`` (geometry_msgs/PointStamped) at the IMU
   stamps; ``--csv PATH`` writes the CSV too.
@@ -172,11 +172,11 @@ def _stamp_s(stamp) -> float:
 
 
 def read_bag(path: Path) -> Flight:
-    from airpulse_bringup.recording.reader import BagReadError, read_messages, topic_names
+    from airpulse_bringup.recording.reader import BagError, read_messages, topic_names
 
     try:
         names = {n.lstrip('/') for n in topic_names(path)}
-    except BagReadError as exc:
+    except BagError as exc:
         raise EstimateError(str(exc)) from None
     if 'imu/data_raw' not in names:
         raise EstimateError(f'{path}: no imu/data_raw topic (has: {", ".join(sorted(names)) or "none"})')
@@ -205,7 +205,7 @@ def read_bag(path: Path) -> Flight:
                                    st.sec * 1_000_000_000 + st.nanosec))
             except AttributeError:
                 skipped += 1
-    except BagReadError as exc:
+    except BagError as exc:
         raise EstimateError(str(exc)) from None
     notes = [f'topics used: {", ".join(wanted)}']
     if skipped:
@@ -335,7 +335,7 @@ def write_bag(path: Path, result: RunResult, p: dict[str, Any]) -> dict[str, int
     from geometry_msgs.msg import PointStamped
     from sensor_msgs.msg import Imu
 
-    from airpulse_bringup.recording.bag import BagWriter
+    from airpulse_bringup.recording.writer import BagWriter
     from airpulse_msgs.msg import AttitudeEstimate
     from airpulse_ros import COMMAND_QOS, SENSOR_QOS, ns_to_stamp
 

@@ -753,7 +753,7 @@ def _first_series(path, options):
         if topic in names:
             try:
                 t, x = bag_reader.series(path, topic, fld, time='header')
-            except bag_reader.BagReadError:
+            except bag_reader.BagError:
                 continue
             if len(t) and np.any(np.abs(t) > 0):
                 return topic, fld, t, x

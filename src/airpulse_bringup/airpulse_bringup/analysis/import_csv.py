@@ -3,7 +3,7 @@
 The paper's flights were logged by the robot's original ground station (paper
 Results "Demonstration of undulatory free flight", Fig. 5 F to M; format in
 ``../shared/data/README.md``). This command converts such a log into a bag of
-the same format the recorder writes (:class:`airpulse_bringup.recording.bag.BagWriter`:
+the same format the recorder writes (:class:`airpulse_bringup.recording.writer.BagWriter`:
 rosbag2 layout, MCAP, ros2msg schemas, CDR), so a real flight can be replayed
 through our nodes (``imu/data_raw`` into the estimator), plotted
 (``airpulse report``) and analysed next to a simulated one.
@@ -145,7 +145,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
     from sensor_msgs.msg import Imu
 
     from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE, read_legacy_csv
-    from airpulse_bringup.recording.bag import BagWriter
+    from airpulse_bringup.recording.writer import BagWriter
     from airpulse_cpg.servo import LEFT_DEFAULT, RIGHT_DEFAULT
     from airpulse_msgs.msg import AttitudeEstimate, AttitudeSetpoint, Modulation, PowerStatus, ServoCommand
     from airpulse_ros.qos import COMMAND_QOS, SENSOR_QOS

@@ -267,7 +267,7 @@ def _series(path, topic, fld):
         if np.all(s > 0):
             return s, x
         return t, x
-    except bag_reader.BagReadError as exc:
+    except bag_reader.BagError as exc:
         if 'header' not in str(exc):
             raise
     return bag_reader.series(path, topic, fld)
@@ -376,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
         print('airpulse phase-average: --points must be >= 8', file=sys.stderr)
         return 2
     try:
-        from airpulse_bringup.recording.reader import BagReadError
+        from airpulse_bringup.recording.reader import BagError
 
         t, x, starts, src = load_bag_signal(args.bag, args.topic, args.field, args.phase_source, args.wing,
                                             args.servo_crossing)
@@ -389,7 +389,7 @@ def main(argv: list[str] | None = None) -> int:
             keep &= t <= t_first + args.end
         res = phase_average(t[keep], x[keep], starts, cycles=args.cycles or None, n_points=args.points,
                             select=args.select, lowpass_hz=args.lowpass, max_gap_fraction=args.max_gap)
-    except (BagReadError, ValueError, OSError) as exc:
+    except (BagError, ValueError, OSError) as exc:
         print(f'airpulse phase-average: {exc}', file=sys.stderr)
         return 2
     res.info.update({'topic': args.topic, 'field': args.field, 'segmentation': src, 'scale': args.scale})

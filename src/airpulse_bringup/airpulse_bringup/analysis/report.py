@@ -104,7 +104,7 @@ class _Flight:
         _, link = pick('board/link')
         if not att:
             have = ', '.join(sorted(names)) or 'none'
-            raise bag_reader.BagReadError(
+            raise bag_reader.BagError(
                 f'{bag}: no attitude estimate (attitude or legacy/attitude) to report on; topics: {have}')
 
         def times(rows):
@@ -630,7 +630,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         summary = write_report(args.bag, args.out, settle_s=args.settle, step_exclusion_s=args.step_exclusion)
-    except (bag_reader.BagReadError, OSError) as exc:
+    except (bag_reader.BagError, OSError) as exc:
         print(f'airpulse report: {exc}', file=sys.stderr)
         return 2
     print(format_summary(summary))

@@ -19,7 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'import-csv': ('airpulse_bringup.analysis.import_csv:main',
                    'convert a legacy ground-station CSV to a bag'),
     'report': ('airpulse_bringup.analysis.report:main', 'flight report figures and summary from a bag'),
-    'bag': ('airpulse_bringup.recording.bag:main', 'bag utilities: `bag repair BAG`, `bag info BAG`'),
+    'bag': ('airpulse_bringup.recording.cli:main', 'bag utilities: `bag repair BAG`, `bag info BAG`'),
     'estimate': ('airpulse_bringup.analysis.estimate_offline:main', 'the estimator offline over a flight'),
     'phase-average': ('airpulse_bringup.analysis.phase_average:main',
                       'wingbeat phase-averaged waveform of a topic'),

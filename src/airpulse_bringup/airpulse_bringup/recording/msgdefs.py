@@ -27,6 +27,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from airpulse_bringup.recording.errors import BagError
+
 __all__ = [
     'DefinitionNotFoundError', 'definition_text', 'msg_path', 'normalize_type', 'qos_profiles_yaml',
     'qos_to_dict', 'type_description_hash',
@@ -44,8 +46,9 @@ _PRIMITIVE_TYPES = frozenset({
 _MAX_DEPTH = 50
 
 
-class DefinitionNotFoundError(LookupError):
-    """No ``.msg`` file for a message type in any share directory searched."""
+class DefinitionNotFoundError(BagError, LookupError):
+    """No ``.msg`` file for a message type in any share directory searched (a
+    :class:`~airpulse_bringup.recording.errors.BagError`, the subpackage's error class)."""
 
 
 def normalize_type(type_name: str) -> tuple[str, str]:

@@ -1,7 +1,7 @@
 """The ``recorder`` node: every topic of the graph into a rosbag2-compatible MCAP bag.
 
 Architecture note, "Recording"; issue 8. The node is a thin layer over
-:class:`airpulse_bringup.recording.bag.BagWriter` (which imports no ROS) and behaves like
+:class:`airpulse_bringup.recording.writer.BagWriter` (which imports no ROS) and behaves like
 ``ros2 bag record -a -s mcap``:
 
 - topics: all topics with at least one publisher (as rosbag2 ``-a``, which
@@ -45,7 +45,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from airpulse_bringup.recording import msgdefs
-from airpulse_bringup.recording.bag import BagWriter
+from airpulse_bringup.recording.writer import BagWriter
 from airpulse_ros import run_node
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters, regex_problem
 

@@ -1,6 +1,6 @@
-"""rosbag2-compatible bags: an MCAP writer, crash repair and ``airpulse bag info|repair``.
+"""The rosbag2-compatible MCAP bag writer (:class:`BagWriter`).
 
-Architecture note, "Recording": a bag is a directory in rosbag2's layout::
+A bag is a directory in rosbag2's layout (docs/architecture.md, "Recording")::
 
     <bag>/metadata.yaml        rosbag2_bagfile_information, version 9, storage mcap
     <bag>/<bag>_0.mcap         profile ros2, schemas ros2msg, messages cdr
@@ -12,7 +12,7 @@ definition of :mod:`airpulse_bringup.recording.msgdefs`), one channel per topic 
 chunks and a summary section. Chunks are closed by size (``chunk_size``) and
 by age (``chunk_duration_s``, measured both in log time and on the wall clock),
 so a killed writer loses at most the open chunk, about one second at default
-settings; :func:`repair` rewrites such a file with a summary and rebuilds
+settings; :func:`airpulse_bringup.recording.repair.repair` rewrites such a file with a summary and rebuilds
 ``metadata.yaml``. Such a bag opens in Foxglove, ``ros2 bag`` and ``rosbags``.
 
 The module needs no ROS: messages are written as CDR bytes. Only
@@ -21,29 +21,24 @@ The module needs no ROS: messages are written as CDR bytes. Only
 
 from __future__ import annotations
 
-import argparse
 import os
-import re
 import sys
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from airpulse_bringup.recording import msgdefs
+from airpulse_bringup.recording.errors import BagError
 
 __all__ = [
-    'BagError', 'BagWriter', 'DEFAULT_CHUNK_DURATION_S', 'DEFAULT_CHUNK_SIZE', 'METADATA_VERSION',
-    'ROS_DISTRO', 'bag_files', 'topic_name', 'format_info', 'info', 'main', 'read_messages', 'repair',
+    'BagWriter', 'DEFAULT_CHUNK_DURATION_S', 'DEFAULT_CHUNK_SIZE', 'METADATA_VERSION', 'PROFILE',
+    'ROS_DISTRO', 'metadata_dict', 'topic_name', 'write_metadata_file',
 ]
 
 METADATA_VERSION = 9
@@ -59,17 +54,13 @@ _COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4, 'none'
                 '': CompressionType.NONE}
 
 
-class BagError(RuntimeError):
-    """A bag that cannot be written, read or repaired; the message names the file and the problem."""
-
-
 def _library() -> str:
+    from importlib.metadata import PackageNotFoundError, version
     try:
-        from importlib.metadata import version
         mcap_version = version('mcap')
-    except Exception:  # pragma: no cover
+    except PackageNotFoundError:  # pragma: no cover - mcap imported from a source tree
         mcap_version = 'unknown'
-    return (f'airpulse_bringup.recording.bag (rosbag2 layout, ros_distro {ROS_DISTRO}); '
+    return (f'airpulse_bringup.recording.writer (rosbag2 layout, ros_distro {ROS_DISTRO}); '
             f'python mcap {mcap_version}')
 
 
@@ -362,13 +353,13 @@ class BagWriter:
         topics = [(t.name, t.type_name, t.offered_qos_profiles, t.type_hash, t.count)
                   for t in self._topics.values()]
         files = [(f.path, f.start_ns, f.end_ns, f.count) for f in self._files]
-        return _metadata_dict(topics, files, self.custom_data)
+        return metadata_dict(topics, files, self.custom_data)
 
     def _write_metadata(self) -> None:
-        _write_metadata_file(self.path, self._metadata())
+        write_metadata_file(self.path, self._metadata())
 
 
-def _metadata_dict(topics: list[tuple[str, str, str, str, int]],
+def metadata_dict(topics: list[tuple[str, str, str, str, int]],
                    files: list[tuple[str, int | None, int | None, int]],
                    custom_data: dict[str, str] | None) -> dict[str, Any]:
     """The rosbag2 metadata.yaml content (version 9) for ``topics`` and ``files``."""
@@ -413,270 +404,7 @@ def _metadata_dict(topics: list[tuple[str, str, str, str, int]],
     return {'rosbag2_bagfile_information': info}
 
 
-def _write_metadata_file(path: Path, metadata: dict[str, Any]) -> None:
+def write_metadata_file(path: Path, metadata: dict[str, Any]) -> None:
     tmp = path / 'metadata.yaml.tmp'
     tmp.write_text(yaml.safe_dump(metadata, sort_keys=False, default_flow_style=False), encoding='utf-8')
     os.replace(tmp, path / 'metadata.yaml')
-
-
-# ---- reading ------------------------------------------------------------------------------------
-
-_INDEX = re.compile(r'_(\d+)\.mcap$')
-
-
-def bag_files(path: str | os.PathLike) -> list[Path]:
-    """The MCAP files of a bag directory (or the file itself), in split order."""
-    path = Path(path)
-    if path.is_file():
-        return [path]
-    if not path.is_dir():
-        raise BagError(f'no bag at {path}')
-    files = list(path.glob('*.mcap'))
-
-    def key(p: Path):
-        m = _INDEX.search(p.name)
-        return (int(m.group(1)) if m else -1, p.name)
-    return sorted(files, key=key)
-
-
-def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None
-                  ) -> Iterator[tuple[str, str, bytes, int, int]]:
-    """Yield ``(topic, type_name, cdr, log_time_ns, publish_time_ns)`` of every message, file by file.
-
-    Each file is read in log-time order. For decoding use ``rosbags`` or ``mcap_ros2``.
-    """
-    wanted = None if topics is None else {topic_name(t) for t in topics}
-    for f in bag_files(path):
-        with open(f, 'rb') as stream:
-            reader = make_reader(stream)
-            for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True):
-                yield (channel.topic, schema.name if schema else '', message.data, message.log_time,
-                       message.publish_time)
-
-
-def _summary_of(path: Path):
-    """The MCAP summary of a finished file, or None if the file has none (truncated)."""
-    try:
-        with open(path, 'rb') as stream:
-            summary = make_reader(stream).get_summary()
-    except (McapError, OSError, ValueError, EOFError, AssertionError, IndexError):
-        return None
-    if summary is None or summary.statistics is None:
-        return None
-    return summary
-
-
-def _topics_of_summary(summary) -> list[tuple[str, str, str, str, int]]:
-    counts = summary.statistics.channel_message_counts
-    out = []
-    for cid, ch in summary.channels.items():
-        schema = summary.schemas.get(ch.schema_id)
-        type_name = schema.name if schema else ''
-        type_hash = ch.metadata.get('topic_type_hash', '')
-        if not type_hash and type_name:
-            try:
-                type_hash = msgdefs.type_description_hash(type_name)
-            except ValueError:
-                type_hash = ''
-        out.append((ch.topic, type_name, ch.metadata.get('offered_qos_profiles', ''), type_hash,
-                    int(counts.get(cid, 0))))
-    return out
-
-
-def _scan(path: str | os.PathLike) -> dict[str, Any]:
-    """metadata.yaml content computed from the files' summaries (BagError if one has none)."""
-    topics: dict[str, list] = {}
-    files = []
-    for f in bag_files(path):
-        summary = _summary_of(f)
-        if summary is None:
-            raise BagError(f'{f} has no summary section (recorder killed?); run `airpulse bag repair {path}`')
-        st = summary.statistics
-        n = st.message_count
-        files.append((f.name, st.message_start_time if n else None, st.message_end_time if n else None, n))
-        for name, type_name, qos, type_hash, count in _topics_of_summary(summary):
-            if name in topics:
-                topics[name][4] += count
-            else:
-                topics[name] = [name, type_name, qos, type_hash, count]
-    return _metadata_dict([tuple(t) for t in topics.values()], files, None)
-
-
-def info(path: str | os.PathLike) -> dict[str, Any]:
-    """The bag's ``rosbag2_bagfile_information``: metadata.yaml, or computed from the files."""
-    path = Path(path)
-    meta = path / 'metadata.yaml' if path.is_dir() else None
-    if meta is not None and meta.is_file():
-        data = yaml.safe_load(meta.read_text(encoding='utf-8'))
-        return data['rosbag2_bagfile_information']
-    return _scan(path)['rosbag2_bagfile_information']
-
-
-def format_info(meta: dict[str, Any], path: str | os.PathLike = '') -> str:
-    """``ros2 bag info``-style text of a metadata dict."""
-    start = meta['starting_time']['nanoseconds_since_epoch']
-    duration = meta['duration']['nanoseconds']
-    size = sum((Path(path) / f).stat().st_size for f in meta['relative_file_paths']
-               if (Path(path) / f).is_file()) if path else 0
-
-    def stamp(ns: int) -> str:
-        return time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime(ns / 1e9)) + f'.{ns % 1_000_000_000:09d} UTC'
-    lines = [
-        f'Files:             {", ".join(meta["relative_file_paths"])}',
-        f'Bag size:          {size / 1e6:.3f} MB',
-        f'Storage id:        {meta["storage_identifier"]} (metadata version {meta["version"]}, '
-        f'ros_distro {meta.get("ros_distro", "")})',
-        f'Duration:          {duration / 1e9:.3f} s',
-        f'Start:             {stamp(start)}',
-        f'End:               {stamp(start + duration)}',
-        f'Messages:          {meta["message_count"]}',
-        'Topic information:',
-    ]
-    width = max([len(t['topic_metadata']['name']) for t in meta['topics_with_message_count']] + [5])
-    for t in meta['topics_with_message_count']:
-        md = t['topic_metadata']
-        qos = md.get('offered_qos_profiles') or []
-        if isinstance(qos, str):
-            qos = yaml.safe_load(qos) or []
-        rel = ','.join(sorted({q.get('reliability', '?') for q in qos})) or '-'
-        pubs = f'{len(qos)} publisher' + ('s' if len(qos) != 1 else '')
-        lines.append(f'  {md["name"]:<{width}}  {md["type"]:<34} {t["message_count"]:>9} msgs  '
-                     f'{md["serialization_format"]}  qos {rel} ({pubs})')
-    return '\n'.join(lines)
-
-
-# ---- repair -------------------------------------------------------------------------------------
-
-def _recover_file(path: Path) -> tuple[int, bool]:
-    """Rewrite a truncated MCAP file with every complete chunk and a summary.
-
-    Returns (messages kept, whether the file was truncated mid-record).
-    """
-    tmp = path.with_name(path.name + '.repair')
-    kept = 0
-    truncated = False
-    with open(path, 'rb') as src, open(tmp, 'wb') as dst:
-        writer = Writer(dst, compression=CompressionType.ZSTD)
-        started = False
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        pending_channels: dict[int, Channel] = {}
-
-        def start(profile: str = PROFILE, library: str = '') -> None:
-            nonlocal started
-            if not started:
-                library = (library + '; repaired by airpulse bag repair').lstrip('; ')
-                writer.start(profile=profile, library=library)
-                started = True
-
-        def handle(record) -> None:
-            nonlocal kept
-            if isinstance(record, Header):
-                start(record.profile, record.library)
-            elif isinstance(record, Schema):
-                start()
-                if record.id not in schema_ids:
-                    schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
-            elif isinstance(record, Channel):
-                start()
-                if record.id not in channel_ids:
-                    if record.schema_id and record.schema_id not in schema_ids:
-                        pending_channels[record.id] = record
-                        return
-                    channel_ids[record.id] = writer.register_channel(
-                        record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0),
-                        dict(record.metadata))
-            elif isinstance(record, Message):
-                start()
-                if record.channel_id not in channel_ids and record.channel_id in pending_channels:
-                    handle(pending_channels.pop(record.channel_id))
-                if record.channel_id in channel_ids:
-                    writer.add_message(channel_ids[record.channel_id], record.log_time, record.data,
-                                       record.publish_time, record.sequence)
-                    kept += 1
-            elif isinstance(record, Metadata):
-                start()
-                if record.name != 'rosbag2':
-                    writer.add_metadata(record.name, dict(record.metadata))
-
-        try:
-            for record in StreamReader(src, emit_chunks=True, record_size_limit=2**31).records:
-                if isinstance(record, Chunk):
-                    try:
-                        inner = breakup_chunk(record, validate_crc=True)
-                    except Exception:  # a corrupt chunk: drop it, keep going
-                        truncated = True
-                        continue
-                    for r in inner:
-                        handle(r)
-                else:
-                    handle(record)
-        except Exception:  # the truncated tail (EndOfFile, struct errors, bad magic)
-            truncated = True
-        start()
-        writer.finish()
-        dst.flush()
-        os.fsync(dst.fileno())
-    os.replace(tmp, path)
-    return kept, truncated
-
-
-def repair(path: str | os.PathLike, *, log=print) -> dict[str, Any]:
-    """Make a bag readable after its writer was killed; returns the new metadata.
-
-    Every MCAP file without a summary section (the one being written when the
-    recorder died) is rewritten with all its complete chunks and a summary (the
-    open chunk, at most ``chunk_duration_s`` of data, is lost); ``metadata.yaml``
-    is then rebuilt from the files' summaries, like ``ros2 bag reindex``.
-    """
-    path = Path(path)
-    if not path.is_dir():
-        raise BagError(f'no bag directory at {path}')
-    files = bag_files(path)
-    if not files:
-        raise BagError(f'{path} holds no .mcap files')
-    for f in files:
-        if _summary_of(f) is None:
-            kept, truncated = _recover_file(f)
-            log(f'{f.name}: rewrote with summary, {kept} messages recovered'
-                + (' (truncated tail dropped)' if truncated else ''))
-        else:
-            log(f'{f.name}: complete')
-    meta = _scan(path)
-    old = path / 'metadata.yaml'
-    if old.is_file():
-        try:
-            old_meta = yaml.safe_load(old.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
-            meta['rosbag2_bagfile_information']['custom_data'] = old_meta.get('custom_data')
-        except Exception:
-            pass
-    _write_metadata_file(path, meta)
-    log(f'metadata.yaml: {meta["rosbag2_bagfile_information"]["message_count"]} messages in '
-        f'{len(files)} file(s)')
-    return meta['rosbag2_bagfile_information']
-
-
-# ---- command ------------------------------------------------------------------------------------
-
-def main(argv: list[str] | None = None) -> int:
-    """``airpulse bag repair BAG`` | ``airpulse bag info BAG``."""
-    parser = argparse.ArgumentParser(prog='airpulse bag', description='rosbag2 (MCAP) bag utilities')
-    sub = parser.add_subparsers(dest='cmd', required=True)
-    p_info = sub.add_parser('info', help='print files, duration, topics and counts')
-    p_info.add_argument('bag')
-    p_repair = sub.add_parser('repair', help='rebuild summaries and metadata.yaml after a crash')
-    p_repair.add_argument('bag')
-    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    try:
-        if args.cmd == 'info':
-            print(format_info(info(args.bag), args.bag if Path(args.bag).is_dir() else ''))
-        else:
-            repair(args.bag)
-    except (BagError, OSError) as exc:
-        print(f'airpulse bag {args.cmd}: {exc}', file=sys.stderr)
-        return 1
-    return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())
