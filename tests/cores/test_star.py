@@ -15,6 +15,7 @@ from scipy.integrate import quad, solve_ivp
 from airpulse_cpg.star import (
     StarCpg,
     StarOscillator,
+    exogenous_phase,
     filter_alpha,
     half_stroke_durations,
     modulation_p,
@@ -255,6 +256,57 @@ def test_filtering_reciprocal_vs_p_phase_error_quantified():
     lit_r = paper_discrete_phase(a_seq, F, fs, 2.0, 'r')[-1] - lit_ref[-1]
     lit_p = paper_discrete_phase(a_seq, F, fs, 2.0, 'p')[-1] - lit_ref[-1]
     assert abs(lit_r) > 2.0 * abs(lit_p)
+
+
+PAPER_F, PAPER_FS, PAPER_ALPHA = 3.75, 100.0, 0.18    # paper Fig. 3H-L
+
+
+def _paper_exogenous_case(seed):
+    """Fig. 3H-L: 2 s of p(t) = 0.5 + 0.2 sin(2 pi 2 t) + 0.1 noise, clipped to [0.3, 0.7].
+
+    Error = cos omega of the unfiltered law minus cos omega of the filtered law (same p(t));
+    smoothness = std of the angular acceleration d(omega_dot)/dt.
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(2.0 * PAPER_FS)) / PAPER_FS
+    p = np.clip(0.5 + 0.2 * np.sin(2.0 * math.pi * 2.0 * t) + 0.1 * rng.standard_normal(t.size), 0.3, 0.7)
+    w_raw, rate_raw = exogenous_phase(p, PAPER_F, PAPER_FS)
+    out = {'raw_acc_std': np.std(np.diff(rate_raw) * PAPER_FS)}
+    for var in ('r', 'p'):
+        w, rate = exogenous_phase(p, PAPER_F, PAPER_FS, PAPER_ALPHA, var)
+        err = np.abs(np.cos(w_raw) - np.cos(w))
+        out[var] = (err.mean(), err.max(), np.std(np.diff(rate) * PAPER_FS))
+    return out
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_paper_setting_filtering_reciprocal_beats_filtering_p(seed):
+    """The paper's claim (Fig. 3J-L) holds for an exogenous p(t): filtering 1/p keeps the phase.
+
+    A linear filter on r = 1/p only delays the integrand of the phase; filtering p lowers the mean
+    of 1/p (Jensen) and the rhythm falls behind. Measured (seeds 0-5): mean |error| 0.15-0.24
+    (1/p) against 0.54-0.77 (p), max 0.42-0.79 against 1.76-1.98; both filters smooth the angular
+    acceleration about sixfold, filtering p slightly more (std ~100 against ~110 rad/s^2).
+    """
+    m = _paper_exogenous_case(seed)
+    (mae_r, max_r, acc_r), (mae_p, max_p, acc_p) = m['r'], m['p']
+    assert mae_r < 0.3 and mae_p > 0.5
+    assert mae_r < 0.5 * mae_p
+    assert max_r < max_p
+    assert max(acc_r, acc_p) < 0.25 * m['raw_acc_std']        # both smooth the rhythm ...
+    assert acc_p < acc_r < 1.25 * acc_p                       # ... at a comparable level
+
+
+def test_exogenous_phase_unfiltered_and_constant_p():
+    w, rate = exogenous_phase(np.full(100, 0.5), PAPER_F, PAPER_FS)
+    assert w[-1] == pytest.approx(2.0 * math.pi * PAPER_F * 1.0)      # p = 0.5: period 1/f
+    for var in ('r', 'p'):
+        wf, _ = exogenous_phase(np.full(100, 0.4), PAPER_F, PAPER_FS, PAPER_ALPHA, var)
+        assert wf == pytest.approx(exogenous_phase(np.full(100, 0.4), PAPER_F, PAPER_FS)[0])
+    with pytest.raises(ValueError, match='alpha'):
+        exogenous_phase(np.full(3, 0.5), PAPER_F, PAPER_FS, 1.5)
+    with pytest.raises(ValueError, match='positive'):
+        exogenous_phase(np.array([0.5, 0.0]), PAPER_F, PAPER_FS)
 
 
 def test_reciprocal_filter_exact_for_constant_a_and_bounded_in_transients():

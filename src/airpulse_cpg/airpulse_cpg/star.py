@@ -51,13 +51,31 @@ changes the period by tens of percent even for constant A.
 ``smoothing='p'``: the same IIR on ``p(.)``; ``p`` being linear in A this is a first-order IIR on A.
 ``smoothing='auto'`` (default): 'p' under the extended law, 'r' under the standard law.
 
-Why: under the extended law the phase is an algebraic function of time and A,
-``0.5 omega - A sin(omega) = pi f t + C``, so the smoothing must act on A for that invariant (zero
-drift) to hold; and ``r_s``, a convex mixture of ``1/p`` functions, shortens the period while A
-varies (Jensen: ``1/r_s <= p`` of the mixed A), so filtering 1/p advances the rhythm. The paper's
-claim (Fig. 3J-L) that filtering 1/p accumulates less phase error than filtering p is therefore NOT
-reproduced, neither with this exact-integration filter nor with the paper's literal discrete
-scheme; ``tests/cores/test_star.py`` quantifies both.
+Which filter, in which mode, and why
+------------------------------------
+The node (``cpg_node``, parameter ``smoothing``, default ``auto``) filters **p** (a first-order
+IIR on A) under the **extended** law, the node's default, and **r = 1/p** (the paper's choice)
+under the **standard** law.
+
+- Extended law: the phase is an algebraic function of time and A,
+  ``0.5 omega - A sin(omega) = pi f t + C``, so the smoothing must act on A for that invariant
+  (zero drift) to hold.
+- Standard law: the paper's filter on ``1/p``. Its advantage is real when ``p`` is an
+  *exogenous* time signal, the setting of the paper's Fig. 3H-L (``p(t) = 0.5 + 0.2 sin(2 pi 2 t)
+  + 0.1 noise`` clipped to [0.3, 0.7], 100 Hz, 3.75 Hz, alpha = 0.18,
+  :func:`exogenous_phase`): the phase is the integral of ``pi f r``, a linear filter on ``r``
+  keeps that integral (only delayed), while filtering ``p`` lowers the mean of ``1/p`` (Jensen)
+  and the rhythm falls behind; measured over 2 s (six seeds), the mean ``|cos omega - cos
+  omega_filtered|`` is about 0.16 filtering 1/p against about 0.64 filtering p, at a comparable
+  smoothness (std of the angular acceleration about 110 against 100 rad/s^2, unfiltered
+  about 640 rad/s^2).
+- It does NOT hold when ``p`` is the phase-dependent STAR function ``p(omega) = 0.5 - A cos(omega)``
+  filtered below the wingbeat (the modulation the node actually runs): ``r_s``, a convex mixture
+  of ``1/p`` functions, shortens the period while A varies (Jensen: ``1/r_s <= p`` of the mixed
+  A), so filtering 1/p advances the rhythm, with this exact-integration filter and with the
+  paper's literal discrete scheme alike; filtering p (a filter on A) stays within a few radians.
+
+``tests/cores/test_star.py`` measures both settings; ``docs/cpg.md`` summarises the choice.
 
 Extended law: on each modulation update the phase is moved so that the invariant
 ``0.5 omega - A sin(omega)`` is unchanged (the integral of the extended law's ``A_dot sin(omega)/p``
@@ -72,6 +90,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import lfilter
 
 A_ADMISSIBLE = 0.5          # |A| < 0.5 (paper Eq. S3M)
 A_MAX_DEFAULT = 0.45        # configured margin inside the admissible domain
@@ -193,6 +212,29 @@ def paper_discrete_phase(a, frequency_hz: float, rate_hz: float, cutoff_hz: floa
         omega += k * (smooth if variable == 'r' else 1.0 / smooth)
         out[n] = omega
     return out
+
+
+def exogenous_phase(p, frequency_hz: float, rate_hz: float, alpha: float | None = None,
+                    variable: str = 'r', omega0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Phase under an exogenous modulation signal ``p[n]`` (the setting of the paper's Fig. 3H-L).
+
+    ``omega[n+1] = omega[n] + pi f/f_servo x_s[n]`` with ``x_s`` the first-order IIR
+    ``x_s[n] = alpha x[n] + (1 - alpha) x_s[n-1]`` (Methods, discrete STAR) of ``x = 1/p``
+    (``variable='r'``) or of ``p`` then inverted (``variable='p'``); ``alpha`` None: unfiltered.
+    Returns ``(omega[1..N], omega_dot[0..N-1])`` [rad, rad/s].
+    """
+    if variable not in ('r', 'p'):
+        raise ValueError(f"variable {variable!r} must be 'r' or 'p'")
+    p = np.asarray(p, dtype=float)
+    if p.ndim != 1 or not np.all(p > 0.0):
+        raise ValueError('p must be a 1-D sequence of positive values')
+    x = 1.0 / p if variable == 'r' else p
+    if alpha is not None:
+        if not 0.0 < alpha <= 1.0:
+            raise ValueError(f'alpha {alpha!r} must lie in (0, 1]')
+        x = lfilter([alpha], [1.0, alpha - 1.0], x, zi=[(1.0 - alpha) * x[0]])[0]
+    rate = math.pi * frequency_hz * (x if variable == 'r' else 1.0 / x)
+    return omega0 + np.cumsum(rate) / rate_hz, rate
 
 
 # ----------------------------------------------------------------------------------------------
