@@ -52,3 +52,18 @@ if ! stamp_ok packages "$h"; then
   "$VENV/bin/python" -m pip install --quiet --no-deps --no-build-isolation "${args[@]}"
   stamp_set packages "$h"
 fi
+
+# The MicroPython VM (WebAssembly, run by Node.js) of the firmware's own tests:
+# firmware/package-lock.json installed with `npm ci` into .venv/node (not into the tree).
+h=$(hash_of firmware/package.json firmware/package-lock.json)
+if ! stamp_ok micropython_vm "$h"; then
+  if command -v npm > /dev/null; then
+    echo "setup: installing the MicroPython VM for the firmware tests (npm ci, firmware/package-lock.json)"
+    mkdir -p "$VENV/node"
+    cp firmware/package.json firmware/package-lock.json "$VENV/node/"
+    (cd "$VENV/node" && npm ci --silent --no-audit --no-fund)
+    stamp_set micropython_vm "$h"
+  else
+    echo "setup: npm not found: the firmware's MicroPython tests will be skipped (install Node.js >= 18)"
+  fi
+fi

@@ -1,0 +1,3 @@
+from airpulse_fw.board import main
+
+main()
