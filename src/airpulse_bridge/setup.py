@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = 'airpulse_bridge'
@@ -6,9 +8,12 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
+    # the plant's measured tables (sim/data/README.md): beside the module, and in the ament share
+    package_data={package_name: ['sim/data/*.csv', 'sim/data/README.md']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/data', glob('airpulse_bridge/sim/data/*')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

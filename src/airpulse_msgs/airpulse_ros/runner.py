@@ -48,7 +48,8 @@ def spin(executor, context=None, stop: threading.Event | None = None) -> None:
             print(f'[WARN] spin: {exc}', file=sys.stderr, flush=True)
 
 
-def run_node(node_factory, args=None, executor: str = 'events') -> int:
+def run_node(node_factory, args=None, executor: str = 'events',
+             startup_errors: tuple[type[Exception], ...] = ()) -> int:
     """Init rclpy, build the node, spin it, and always tear down cleanly.
 
     ``node_factory`` is the Node subclass (or any callable returning a node).
@@ -60,8 +61,9 @@ def run_node(node_factory, args=None, executor: str = 'events') -> int:
     fails), is not installed. A node may install its own handlers in its
     constructor (the recorder does, to drain). A :class:`ParameterRangeError`
     raised while the node starts is printed as one line naming the parameter,
-    its value and its allowed range, and the process exits with status 2.
-    Returns the exit status.
+    its value and its allowed range, and the process exits with status 2; so is
+    any of ``startup_errors`` raised while the node is built (e.g. a missing data
+    table: the message names the file and the problem). Returns the exit status.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
@@ -76,7 +78,11 @@ def run_node(node_factory, args=None, executor: str = 'events') -> int:
     node = None
     status = 0
     try:
-        node = node_factory()
+        try:
+            node = node_factory()
+        except startup_errors as exc:
+            print(f'[FATAL] {exc}', file=sys.stderr, flush=True)
+            return 2
         ex = make_executor(executor)
         ex.add_node(node)
         spin(ex, stop=stop)

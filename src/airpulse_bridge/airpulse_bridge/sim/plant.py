@@ -135,11 +135,12 @@ therefore reads the pitch ~10 deg more nose-up than the truth.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from airpulse_bridge.sim.tables import AERO_FILE, INERTIA_FILE, AeroProfile, InertiaTable, data_dir
 
 G0 = 9.81
 RHO_AIR = 1.225
@@ -147,14 +148,6 @@ RHO_AIR = 1.225
 #: Nominal rhythm of the paper's flights and rig (Results, Methods).
 NOMINAL_FREQUENCY_HZ = 3.25
 NOMINAL_AMPLITUDE_RAD = math.radians(45.0)   # zeta: Phi = 90 deg peak to peak
-
-
-def default_data_dir() -> Path:
-    """``$AIRPULSE_DATA`` or ``<repo>/../shared/data`` (the project's read-only data)."""
-    env = os.environ.get('AIRPULSE_DATA')
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[4].parent / 'shared' / 'data'
 
 
 @dataclass
@@ -218,72 +211,6 @@ class PlantParams:
     effectiveness: tuple[float, ...] = (0.03, -0.03, 0.015, -0.004, -0.025, 0.0)
     data_dir: Path | None = None
     servo_calibration: ServoCalibration = field(default_factory=ServoCalibration)
-
-
-# ----------------------------------------------------------------------------
-# data: inertia table and aerodynamic profile
-
-
-class InertiaTable:
-    """Polynomial fits (degree 6 in phi [rad]) of the appendix table.
-
-    Quantities in SI: CG [m] and inertia [kg m^2] about the CG in body axes.
-    """
-
-    COLUMNS = ('CG_X', 'CG_Z', 'Lxx', 'Lxz', 'Lyy', 'Lzz')
-
-    def __init__(self, csv_path: Path):
-        raw = np.genfromtxt(csv_path, delimiter=',', names=True)
-        phi = np.radians(raw['FlapAngle'])
-        self.mass = float(np.mean(raw['Mass'])) * 1e-3
-        self.cg_y = float(np.mean(raw['CG_Y'])) * 1e-3
-        scale = {'CG_X': 1e-3, 'CG_Z': 1e-3}
-        self.coeffs = {}
-        self.dcoeffs = {}
-        self.max_fit_error = {}
-        for name in self.COLUMNS:
-            y = raw[name] * scale.get(name, 1e-9)
-            c = np.polyfit(phi, y, 6)
-            self.coeffs[name] = [float(v) for v in c]
-            self.dcoeffs[name] = [float(v) for v in np.polyder(c)]
-            self.max_fit_error[name] = float(np.max(np.abs(np.polyval(c, phi) - y)))
-        self.phi_range = (float(phi.min()), float(phi.max()))
-
-    def value(self, name: str, phi: float) -> float:
-        acc = 0.0
-        for c in self.coeffs[name]:
-            acc = acc * phi + c
-        return acc
-
-
-class AeroProfile:
-    """The phase-resolved rig force (both wings, N) as a lookup over the stroke phase.
-
-    The paper does not state where the profile's phase origin lies in the
-    stroke; it is aligned so that the Fz maximum is at mid-downstroke (an
-    upward force when the wings beat down). ``tau_top`` is then the profile
-    phase of the top stroke reversal (start of the downstroke).
-    """
-
-    def __init__(self, csv_path: Path):
-        d = np.genfromtxt(csv_path, delimiter=',', skip_header=1, usecols=(1, 2, 3, 4))
-        self.tau = d[:, 0]
-        self.force = d[:, 1:4]            # Fx, Fy, Fz  [N], both wings
-        self.mean_force = self.force.mean(axis=0)
-        n = len(self.tau) - 1             # last point repeats the first phase
-        self.n = n
-        self.fx = [float(v) for v in self.force[:n, 0]]
-        self.fz = [float(v) for v in self.force[:n, 2]]
-        tau_peak = float(self.tau[int(np.argmax(self.force[:n, 2]))])
-        self.tau_top = (tau_peak - 0.25) % 1.0
-
-    def at(self, tau: float) -> tuple[float, float]:
-        """(Fx, Fz) of both wings at profile phase ``tau`` (linear interpolation)."""
-        x = (tau % 1.0) * self.n
-        i = int(x)
-        r = x - i
-        j = i + 1 if i + 1 < self.n else 0
-        return (self.fx[i] + r * (self.fx[j] - self.fx[i]), self.fz[i] + r * (self.fz[j] - self.fz[i]))
 
 
 class StrokeTracker:
@@ -468,10 +395,10 @@ class Plant:
 
     def __init__(self, params: PlantParams | None = None):
         self.p = params or PlantParams()
-        data = Path(self.p.data_dir) if self.p.data_dir else default_data_dir()
+        data = Path(self.p.data_dir) if self.p.data_dir else data_dir()
         self._data_dir = data
-        self.inertia = InertiaTable(data / 'inertia_vs_flap_angle.csv')
-        self.aero = AeroProfile(data / 'aero_forces_phase_4vein_full_wing.csv')
+        self.inertia = InertiaTable(data / INERTIA_FILE)
+        self.aero = AeroProfile(data / AERO_FILE)
         self.trackers = (StrokeTracker(), StrokeTracker())
         self.calibration = self.p.servo_calibration
         p = self.p

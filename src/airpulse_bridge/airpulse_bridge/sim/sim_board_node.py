@@ -75,6 +75,7 @@ from rosgraph_msgs.msg import Clock
 from airpulse_bridge.link import protocol as proto
 from airpulse_bridge.sim.firmware import FirmwareConfig, SimFirmware
 from airpulse_bridge.sim.plant import PlantParams, ServoCalibration
+from airpulse_bridge.sim.tables import TableError
 from airpulse_msgs.msg import SimGroundTruth
 from airpulse_ros import SENSOR_QOS, ns_to_stamp, run_node
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
@@ -525,7 +526,7 @@ class SimBoardNode(Node):
 
 
 def main(args=None):
-    return run_node(SimBoardNode, args)
+    return run_node(SimBoardNode, args, startup_errors=(TableError,))
 
 
 if __name__ == '__main__':
