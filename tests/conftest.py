@@ -1,7 +1,7 @@
 """Shared fixtures: ROS graphs on isolated domains, always torn down.
 
 Every graph started here sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a
-``ROS_DOMAIN_ID`` of its own (see ``../shared/notes/ros2-from-pypi.md``):
+``ROS_DOMAIN_ID`` of its own (see ``docs/ros2-from-pypi.md``):
 discovery stays on loopback, and parallel or leftover graphs never cross-talk.
 """
 
@@ -17,8 +17,23 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / 'shared'
+#: The real flight log shipped with the repo (examples/flight_logs/README.md).
+FLIGHT_LOG = REPO / 'examples' / 'flight_logs' / 'pitch_offset_trial2.csv.gz'
 VENV_BIN = Path(sys.executable).parent
+
+# The repository is the whole product: nothing in a test may read the reference folder that
+# happens to sit beside the checkout on developer machines and in CI (users do not have it).
+_OUTSIDE = str(REPO.parent / 'shared') + os.sep
+
+
+def _no_reads_outside_the_repo(event: str, args: tuple) -> None:
+    if event == 'open' and isinstance(args[0], (str, bytes, os.PathLike)):
+        path = os.path.abspath(os.fsdecode(args[0]))
+        if path.startswith(_OUTSIDE):
+            raise PermissionError(f'a test read {path}, outside the repository')
+
+
+sys.addaudithook(_no_reads_outside_the_repo)
 
 # The test process itself must never discover beyond loopback either.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -220,7 +235,8 @@ def ros_graph(tmp_path):
 
 
 @pytest.fixture(scope='session')
-def shared_dir() -> Path:
-    if not SHARED.is_dir():
-        pytest.fail(f'the shared data folder is missing: expected {SHARED} beside the repo')
-    return SHARED
+def flight_log() -> Path:
+    """The in-repo real flight log (never skipped: a missing file is a failure)."""
+    if not FLIGHT_LOG.is_file():
+        pytest.fail(f'the example flight log is missing: {FLIGHT_LOG}')
+    return FLIGHT_LOG

@@ -8,12 +8,14 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>airpulse_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>python3-ahrs-pip</exec_depend>
+  <exec_depend>python3-imufusion-pip</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -2,8 +2,8 @@
 the per-wing reconstruction and the channel signs, checked also on the paper's flight log."""
 
 import csv
+import gzip
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,9 +20,10 @@ from airpulse_controller.allocation import (
     reconstruct,
 )
 from airpulse_controller.pid import PidGains
+from tests.conftest import FLIGHT_LOG
 
 DEG = math.pi / 180.0
-LOG = Path(__file__).resolve().parents[3] / 'shared' / 'data' / 'flight_logs' / 'pitch_offset_trial2.csv'
+LOG = FLIGHT_LOG
 
 
 def test_reconstruction_formulas():
@@ -114,7 +115,7 @@ def test_neutral_and_validation():
 
 
 def _log_columns(*names):
-    with LOG.open(newline='') as f:
+    with gzip.open(LOG, 'rt', newline='') as f:
         rows = list(csv.DictReader(f))[1:]            # first row: start-up artefact
     out = []
     for n in names:

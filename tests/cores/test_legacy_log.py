@@ -1,14 +1,13 @@
 """Legacy ground-station CSV reader: format, mounting, malformed files."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE, LegacyLogError, read_legacy_csv
+from tests.conftest import FLIGHT_LOG
 
-SHARED = Path(__file__).resolve().parents[2].parent / 'shared'
-TRIAL = SHARED / 'data' / 'flight_logs' / 'pitch_offset_trial2.csv'
+TRIAL = FLIGHT_LOG
 IMU_COLS = ['ax', 'ay', 'az', 'wx', 'wy', 'wz']
 
 
@@ -81,7 +80,6 @@ def test_empty_and_missing_file(tmp_path):
         read_legacy_csv(tmp_path / 'nope.csv')
 
 
-@pytest.mark.skipif(not TRIAL.exists(), reason='shared flight log not present')
 def test_real_flight_log_matches_documented_facts():
     log = read_legacy_csv(TRIAL)
     assert log.rows == 1983
@@ -102,7 +100,6 @@ def test_real_flight_log_matches_documented_facts():
     assert acc_roll == pytest.approx(np.degrees(np.interp(ta[:n], tr, roll)).mean(), abs=1.5)
 
 
-@pytest.mark.skipif(not TRIAL.exists(), reason='shared flight log not present')
 def test_real_log_gyro_wraps_and_unwrap_restores_pitch_rate():
     log = read_legacy_csv(TRIAL)
     t, raw = log.body_gyro_rad_s()

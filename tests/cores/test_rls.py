@@ -1,16 +1,15 @@
 """Wingbeat-harmonic RLS (paper Methods "Online pitch estimation using recursive least squares")."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from airpulse_bringup.analysis.legacy_log import read_legacy_csv
 from airpulse_estimator.rls import HarmonicRLS
+from tests.conftest import FLIGHT_LOG
 
-SHARED = Path(__file__).resolve().parents[2].parent / 'shared'
-TRIAL = SHARED / 'data' / 'flight_logs' / 'pitch_offset_trial2.csv'
+TRIAL = FLIGHT_LOG
 
 
 def test_reproduces_the_boards_rls_on_the_real_flight():

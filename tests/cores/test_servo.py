@@ -1,15 +1,16 @@
 """Wing-servo calibration: angle <-> pulse, mechanical limits, defaults checked against the legacy log."""
 
 import csv
+import gzip
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from airpulse_cpg.servo import LEFT_DEFAULT, RIGHT_DEFAULT, ServoCalibration
+from tests.conftest import FLIGHT_LOG
 
-LOG = Path(__file__).resolve().parents[3] / 'shared' / 'data' / 'flight_logs' / 'pitch_offset_trial2.csv'
+LOG = FLIGHT_LOG
 
 
 def test_angle_to_pulse_and_back():
@@ -52,7 +53,7 @@ def test_bad_calibration_rejected(kwargs, word):
 
 
 def _log_pulses():
-    with LOG.open() as f:
+    with gzip.open(LOG, 'rt', newline='') as f:
         reader = csv.reader(f)
         header = next(reader)
         i1, i2 = header.index('pwm1_y'), header.index('pwm2_y')

@@ -9,9 +9,9 @@ import pytest
 
 from airpulse_bringup.analysis.estimate_offline import CSV_COLUMNS, LEGACY_COLUMNS, main
 from airpulse_estimator.bench import synthetic_flight, tilt_error_rad
+from tests.conftest import FLIGHT_LOG
 
-SHARED = Path(__file__).resolve().parents[2].parent / 'shared'
-TRIAL = SHARED / 'data' / 'flight_logs' / 'pitch_offset_trial2.csv'
+TRIAL = FLIGHT_LOG
 T0_NS = 1_700_000_000 * 10**9
 
 
@@ -90,7 +90,6 @@ def test_bag_in_bag_and_csv_out(tmp_path, capsys):
         assert all(v == '' or math.isfinite(float(v)) for v in r)
 
 
-@pytest.mark.skipif(not TRIAL.exists(), reason='shared flight log not present')
 def test_legacy_csv_in_csv_out(tmp_path, capsys):
     out = tmp_path / 'trial2.csv'
     assert main([str(TRIAL), '-o', str(out)]) == 0

@@ -5,17 +5,16 @@ the paper's own flight log."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import signal
 
 from airpulse_bringup.analysis import identify as ident
+from tests.conftest import FLIGHT_LOG
 from tests.tools.test_bag_reader import stamp, write_test_bag
 
-SHARED = Path(__file__).resolve().parents[2].parent / 'shared'
-LOG = SHARED / 'data' / 'flight_logs' / 'pitch_offset_trial2.csv'
+LOG = FLIGHT_LOG
 
 DT = 0.01
 TRUE_POLES = np.array([-8.0, -1.0 + 3.0j, -1.0 - 3.0j])
@@ -137,13 +136,12 @@ def test_command_on_a_bag_writes_json_and_plot(tmp_path, capsys):
     assert 'control/status' in capsys.readouterr().err
 
 
-# The flapping interval of the shared log (servo pulses away from the parked 1400/1600 us):
+# The flapping interval of the example log (servo pulses away from the parked 1400/1600 us):
 # 4.90..18.31 s after the first sample; before it the robot is not flying, after it the
 # log records the fall (pitch to +8 deg under a -15 deg reference).
 FLAPPING = (4.9, 18.3)
 
 
-@pytest.mark.skipif(not LOG.exists(), reason='shared flight log not available')
 def test_paper_flight_log_pitch_offset_trial2():
     """Acceptance: Target_pitch -> LRS_pitch of the paper's trial over its flapping interval
     gives a stable model whose fit is comparable with the paper's table (55.77 %, RMSE
@@ -168,7 +166,6 @@ def test_paper_flight_log_pitch_offset_trial2():
     assert any(-4.5 < z.real < -2.0 and abs(z.imag) < 1e-6 for z in slow_z), best.model.zeros
 
 
-@pytest.mark.skipif(not LOG.exists(), reason='shared flight log not available')
 def test_imported_legacy_bag_gives_the_csv_result(tmp_path, capsys):
     """Works on imported legacy logs: `airpulse import-csv` then `airpulse identify` on the bag
     (attitude/setpoint -> legacy/attitude.pitch_slow; legacy/modulation.delta_s for G_u)."""

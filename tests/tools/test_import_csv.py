@@ -1,4 +1,4 @@
-"""airpulse import-csv: the shared legacy log becomes a bag that rosbags reads.
+"""airpulse import-csv: the example legacy log becomes a bag that rosbags reads.
 
 Checks against the CSV itself (read here with the csv module, independently of
 the importer's parser): the number of ``imu/data_raw`` messages equals the
@@ -10,6 +10,7 @@ error naming its line (exit 2, no bag left behind).
 from __future__ import annotations
 
 import csv
+import gzip
 import math
 from pathlib import Path
 
@@ -24,8 +25,21 @@ IMU = ('ax', 'ay', 'az', 'wx', 'wy', 'wz')
 
 
 @pytest.fixture(scope='module')
-def log_path(shared_dir) -> Path:
-    return shared_dir / 'data' / 'flight_logs' / 'pitch_offset_trial2.csv'
+def log_path(flight_log, tmp_path_factory) -> Path:
+    """The example log as the plain CSV the ground station wrote (the tests edit its text)."""
+    path = tmp_path_factory.mktemp('log') / 'pitch_offset_trial2.csv'
+    with gzip.open(flight_log, 'rb') as src:
+        path.write_bytes(src.read())
+    return path
+
+
+def test_reads_the_compressed_log_as_it_is(flight_log, log_path, tmp_path):
+    assert flight_log.suffix == '.gz'
+    assert import_csv.main([str(flight_log), str(tmp_path / 'gz')]) == 0
+    assert import_csv.main([str(log_path), str(tmp_path / 'plain')]) == 0
+    gz, plain = ((tmp_path / b / 'metadata.yaml').read_text() for b in ('gz', 'plain'))
+    count = [line for line in gz.splitlines() if 'message_count' in line]
+    assert count and count == [line for line in plain.splitlines() if 'message_count' in line]
 
 
 @pytest.fixture(scope='module')
@@ -89,7 +103,7 @@ def test_imu_count_equals_complete_rows_and_rosbags_reads_everything(imported, c
             k = (math.degrees(got) - logged) / 655.36
             assert abs(k - round(k)) < 1e-6
             wraps += round(k) != 0
-    assert wraps > 100   # the shared log wraps often (legacy_log: 250+ times in 20 s)
+    assert wraps > 100   # the example log wraps often (legacy_log: 250+ times in 20 s)
 
     # the setpoint, power and the board's estimate, against their rows
     ctrl = [r for r in csv_rows if r['Target_pitch_x'].strip()]

@@ -1,4 +1,4 @@
-"""airpulse report: Fig. 5-style figures and the summary, on the imported shared log and on a
+"""airpulse report: Fig. 5-style figures and the summary, on the imported example log and on a
 synthetic bag shaped like a recorded sim flight (our topics), whose numbers are known by design."""
 
 from __future__ import annotations
@@ -31,14 +31,14 @@ def assert_nontrivial_png(path: Path) -> None:
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50, path   # lines, text, colours
 
 
-# ---- the shared legacy log -----------------------------------------------------------------------
+# ---- the example legacy log -----------------------------------------------------------------------
 
 @pytest.fixture(scope='module')
-def legacy_report(shared_dir, tmp_path_factory):
-    """`airpulse import-csv` then `airpulse report BAG -o DIR` on the shared flight log."""
+def legacy_report(flight_log, tmp_path_factory):
+    """`airpulse import-csv` then `airpulse report BAG -o DIR` on the example flight log."""
     root = tmp_path_factory.mktemp('legacy')
     bag = root / 'trial2'
-    log = shared_dir / 'data' / 'flight_logs' / 'pitch_offset_trial2.csv'
+    log = flight_log
     assert import_csv.main([str(log), str(bag)]) == 0
     out = root / 'report'
     assert report.main([str(bag), '-o', str(out)]) == 0

@@ -9,6 +9,10 @@ Arguments:
   profile:=NAME           reference profile (see config/*.yaml, airpulse_controller).
   record:=true|false      start the recorder.
   bag:=DIR                bag directory for the recorder.
+  arm:=true|false         arm the controller at its first fresh estimate (default:
+                          true on board:=sim, false on board:=esp32, where a person
+                          arms by hand: `ros2 service call /arm std_srvs/srv/SetBool
+                          "{data: true}"`, and disarms with data: false).
 
 Thin on purpose: the nodes, their parameters (config/sim.yaml, config/esp32.yaml)
 and the same graph started by `airpulse sim` are what the tests exercise.
@@ -33,7 +37,10 @@ def _graph(context, *args, **kwargs):
     params = os.path.join(share, 'config', f'{board}.yaml')
     port = context.launch_configurations['port'] or (
         'tcp://127.0.0.1:5760' if board == 'sim' else 'serial:///dev/ttyUSB0:921600')
-    controller_params = [params, {'channel': channel}]
+    arm = context.launch_configurations['arm'].lower() or ('true' if board == 'sim' else 'false')
+    if arm not in ('true', 'false'):
+        raise RuntimeError(f"arm:={arm!r}: allowed values are 'true' and 'false'")
+    controller_params = [params, {'channel': channel, 'auto_arm': arm == 'true'}]
     profile = context.launch_configurations['profile']
     if profile:
         controller_params.append({'profile': profile})
@@ -64,5 +71,7 @@ def generate_launch_description():
         DeclareLaunchArgument('profile', default_value='', description='reference profile'),
         DeclareLaunchArgument('record', default_value='true', description='record an MCAP bag'),
         DeclareLaunchArgument('bag', default_value='', description='bag directory'),
+        DeclareLaunchArgument('arm', default_value='',
+                              description='true | false (default: true on sim, false on esp32)'),
         OpaqueFunction(function=_graph),
     ])

@@ -4,7 +4,7 @@ The paper's board frame is meant to be aligned with the body (paper Results,
 "Design of a 26-gram butterfly-inspired robot": +x forward, +y left, +z up),
 but the real board is mounted rotated: the authors' own analysis script maps
 the accelerometer as body forward = -a_y, left = a_x, up = a_z
-(``../shared/data/README.md``), i.e. the board is yawed +90 deg in the body.
+(``examples/flight_logs/README.md``, "Mounting"), i.e. the board is yawed +90 deg in the body.
 :data:`LEGACY_BOARD_RPY_DEG` is that mounting.
 
 A mounting is given as Z-Y-X Euler angles ``(roll, pitch, yaw)`` in degrees of

@@ -48,6 +48,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from airpulse_bringup.analysis.legacy_log import is_legacy_csv
+
 CSV_COLUMNS = ('t', 'roll', 'pitch', 'yaw', 'roll_rate', 'pitch_rate', 'yaw_rate', 'pitch_slow',
                'pitch_harmonic_amplitude', 'pitch_harmonic_phase', 'roll_slow', 'roll_harmonic_amplitude',
                'roll_harmonic_phase', 'rls_adaptive', 'accel_rejected', 'gyro_saturated',
@@ -217,7 +219,7 @@ def read_input(path: str | Path, unwrap: bool = True) -> Flight:
     p = Path(path)
     if not p.exists():
         raise EstimateError(f'{p}: no such file or bag directory')
-    if p.is_file() and p.suffix.lower() == '.csv':
+    if p.is_file() and is_legacy_csv(p):
         return read_legacy(p, unwrap)
     return read_bag(p)
 

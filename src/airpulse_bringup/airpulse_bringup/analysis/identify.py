@@ -58,6 +58,8 @@ from pathlib import Path
 import numpy as np
 from scipy import linalg, optimize, signal
 
+from airpulse_bringup.analysis.legacy_log import is_legacy_csv
+
 __all__ = [
     'IOData', 'OEModel', 'Candidate', 'Identification', 'simulate_oe', 'fit_percent', 'rmse',
     'arx_prescreen', 'fit_oe', 'identify', 'load_io', 'main', 'DEFAULT_ORDERS',
@@ -816,7 +818,7 @@ def load_io(path, axis='pitch', input_kind='reference', start=None, end=None) ->
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f'{p}: no such bag or CSV')
-    if p.suffix.lower() == '.csv':
+    if is_legacy_csv(p):
         return _load_csv(p, axis, input_kind, start, end)
     return _load_bag(p, axis, input_kind, start, end)
 

@@ -2,7 +2,7 @@
 
 The paper's flights were logged by the robot's original ground station (paper
 Results "Demonstration of undulatory free flight", Fig. 5 F to M; format in
-``../shared/data/README.md``). This command converts such a log into a bag of
+``examples/flight_logs/README.md``). This command converts such a log into a bag of
 the same format the recorder writes (:class:`airpulse_bringup.recording.writer.BagWriter`:
 rosbag2 layout, MCAP, ros2msg schemas, CDR), so a real flight can be replayed
 through our nodes (``imu/data_raw`` into the estimator), plotted
@@ -34,7 +34,7 @@ Our topics (SI units, radians, REP 103 body FLU; what the bridge publishes):
   servo calibration (:mod:`airpulse_cpg.servo`: neutral 1400/1600 us,
   896 us/rad, directions +1/-1); ``armed`` true from the first to the last
   command whose pulses differ from the disarmed 1400/1600 us pair (the
-  flapping interval: 4.9..18.3 s of the shared log).
+  flapping interval: 4.9..18.3 s of the example log).
 - ``board/power`` (airpulse_msgs/PowerStatus): ``servo_current`` = (adc, vol)
   mA -> A (left, right; the columns are currents despite their names),
   ``bus_voltage`` 8.2 V (the servo rail; not measured in the log),
@@ -68,7 +68,7 @@ The board's own estimates and commands, under ``legacy/``:
   ``a_d`` = (A_R - A_L)/2 (paper "Mapping forces and torques"); ``channel``
   STAR if Left_A/Right_A ever differ from 0, else OFFSET (or ``--channel``);
   amplitude and frequency are not logged (0); Pitch_p (1/p) has no field.
-  Sign check on the shared log: Pitch_offset = +0.64 (Target_pitch -
+  Sign check on the example log: Pitch_offset = +0.64 (Target_pitch -
   LRS_pitch) - 1.0 deg (correlation 0.96), i.e. a positive pitch error
   (reference more nose-down) gives a positive offset, which is Modulation's
   "up = nose-down" delta_s with g_theta = +1; so no sign change.
@@ -340,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog='airpulse import-csv',
         description='Convert a legacy ground-station CSV (shared/data/README.md) into a rosbag2 MCAP bag.')
-    parser.add_argument('csv', help='the legacy log, e.g. ../shared/data/flight_logs/pitch_offset_trial2.csv')
+    parser.add_argument('csv', help='the legacy log, e.g. examples/flight_logs/pitch_offset_trial2.csv.gz')
     parser.add_argument('bag', help='bag directory to create (must not exist or be empty)')
     parser.add_argument('--trial', choices=('auto', 'pitch', 'yaw'), default='auto',
                         help='yaw trial: Target_roll is the yaw reference (auto: Roll_offset ever non-zero)')

@@ -1,11 +1,12 @@
 """Reader for the robot's legacy ground-station CSV (no ROS, no pandas).
 
 The paper's ground station (paper Results "Demonstration of undulatory free
-flight"; data in ``../shared/data/flight_logs``) wrote one CSV per flight in
+flight"; a real log ships as ``examples/flight_logs/``) wrote one CSV per flight in
 which every signal ``NAME`` is a pair of columns ``NAME_x`` (receive time,
 milliseconds since the Unix epoch) and ``NAME_y`` (the value, in the units the
 board logged). Rows are ~10 ms apart, some cells are blank, and the first row
-is a start-up artefact. See ``/work/shared/data/README.md``.
+is a start-up artefact. See ``examples/flight_logs/README.md``. A log
+compressed with gzip (``*.csv.gz``) is read as it is.
 
 The board is mounted rotated in the body. This module keeps the raw signals
 untouched in :attr:`LegacyLog.signals` and offers helpers that apply the
@@ -32,6 +33,7 @@ Mounting (from the authors' own analysis script, checked on the data):
 from __future__ import annotations
 
 import csv
+import gzip
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,7 +54,7 @@ GYRO_WRAP_DEG_S = 655.36
 IMU_SIGNALS = ('ax', 'ay', 'az', 'wx', 'wy', 'wz')
 
 MOUNTING_NOTE = (
-    'legacy mounting applied (shared/data/README.md): body forward = -ay, left = ax, up = az '
+    'legacy mounting applied (examples/flight_logs/README.md): body forward = -ay, left = ax, up = az '
     '(accel g -> m/s^2, gyro deg/s -> rad/s; legacy gyro telemetry is limited to +-327 deg/s and '
     'wraps modulo 655.36 deg/s beyond it); '
     'body pitch = roll_6 (REP 103, + = nose down, unchanged); body roll = -pitch_6; '
@@ -129,7 +131,7 @@ class LegacyLog:
     def body_gyro_rad_s(self, unwrap: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``(t_s, w)``: gyro in body FLU, rad/s, shape (N, 3), same rows as the accel.
 
-        Same axis mapping as the accelerometer. The shared data README says the
+        Same axis mapping as the accelerometer. The flight-log README says the
         legacy telemetry saturates the gyro near +-327 deg/s; on
         ``pitch_offset_trial2.csv`` it actually WRAPS (int16 overflow of
         centi-deg/s, period :data:`GYRO_WRAP_DEG_S` = 655.36 deg/s): the
@@ -172,7 +174,7 @@ class LegacyLog:
 
         The board's pitch is a right-handed rotation about its y axis, which
         points to the body's rear, so body roll is its negative (matches the
-        accelerometer roll ``atan2(ax, az)`` on the shared flight log).
+        accelerometer roll ``atan2(ax, az)`` on the example flight log).
         """
         return self._deg_signal('pitch_6', -1.0)
 
@@ -183,6 +185,18 @@ class LegacyLog:
     def rls_roll_rad(self) -> tuple[np.ndarray, np.ndarray]:
         """The board's RLS slow body roll (rad) = ``-LRS_roll``."""
         return self._deg_signal('LRS_roll', -1.0)
+
+
+def is_legacy_csv(path: str | Path) -> bool:
+    """Whether ``path`` names a legacy log file (``*.csv``, or gzip-compressed ``*.csv.gz``)."""
+    name = Path(path).name.lower()
+    return name.endswith('.csv') or name.endswith('.csv.gz')
+
+
+def example_log() -> Path:
+    """The real flight log shipped with the repository (paper Fig. 5F; see
+    ``examples/flight_logs/README.md``): offset channel, pitch steps, ~20 s."""
+    return Path(__file__).resolve().parents[4] / 'examples' / 'flight_logs' / 'pitch_offset_trial2.csv.gz'
 
 
 def _parse_float(text: str, path: Path, line: int, column: str) -> float:
@@ -205,7 +219,10 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
     """
     path = Path(path)
     try:
-        handle = open(path, newline='', encoding='utf-8-sig')
+        if path.suffix == '.gz':
+            handle = gzip.open(path, 'rt', newline='', encoding='utf-8-sig')
+        else:
+            handle = open(path, newline='', encoding='utf-8-sig')
     except OSError as exc:
         raise LegacyLogError(f'{path}: cannot open: {exc.strerror}') from None
     with handle:
@@ -216,6 +233,8 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
             raise LegacyLogError(f'{path}:1: empty file (no header)') from None
         except csv.Error as exc:
             raise LegacyLogError(f'{path}:1: {exc}') from None
+        except (OSError, EOFError, UnicodeDecodeError) as exc:   # a corrupt .gz, not text
+            raise LegacyLogError(f'{path}: cannot read: {exc}') from None
         header = [h.strip() for h in header]
         if len(header) < 2 or len(header) % 2:
             raise LegacyLogError(f'{path}:1: header must be NAME_x,NAME_y pairs; got {len(header)} columns')
@@ -264,6 +283,8 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
                 line_numbers.append(line)
         except csv.Error as exc:
             raise LegacyLogError(f'{path}:{reader.line_num}: {exc}') from None
+        except (OSError, EOFError, UnicodeDecodeError) as exc:   # a corrupt or truncated .gz, not text
+            raise LegacyLogError(f'{path}: cannot read: {exc}') from None
 
     if drop_first_row and times:
         times, values, line_numbers = times[1:], values[1:], line_numbers[1:]

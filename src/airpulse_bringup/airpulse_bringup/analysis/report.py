@@ -27,7 +27,7 @@ Summary numbers (printed, and written as ``summary.json``):
 - the **flight** is the interval from the first to the last armed
   ``control/status`` (else ``servo/command``; else the whole bag); every
   number below is taken over it (a legacy log's flapping interval, e.g.
-  4.9..18.3 s of the shared log);
+  4.9..18.3 s of the example log);
 - **tracking RMSE** of the slow pitch (the controller's feedback, RLS mean c)
   against the reference, over the SETTLED samples: from ``settle_s`` (2 s)
   after the flight starts to its end, excluding the ``step_exclusion_s``

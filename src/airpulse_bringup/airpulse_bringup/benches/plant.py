@@ -22,7 +22,6 @@ from airpulse_bridge.sim.plant import (
     NOMINAL_FREQUENCY_HZ,
     Plant,
     PlantParams,
-    default_data_dir,
     star_phase_command,
 )
 from airpulse_bridge.sim.sensors import Imu, PowerModel
@@ -79,15 +78,15 @@ def run(duration: float, dt: float) -> dict:
 
 def flight_log_stats() -> dict | None:
     """The same statistics of the real flight (None if the log is unavailable)."""
-    try:
-        from airpulse_bringup.analysis.legacy_log import read_legacy_csv
+    from airpulse_bringup.analysis.legacy_log import LegacyLogError, example_log, read_legacy_csv
 
-        log = read_legacy_csv(default_data_dir() / 'flight_logs' / 'pitch_offset_trial2.csv')
+    try:
+        log = read_legacy_csv(example_log())
         _, acc = log.body_accel_mps2()
         _, pitch = log.body_pitch_rad()
         _, cur_l = log.signal('adc')
         _, cur_r = log.signal('vol')
-    except Exception:  # the benchmark still reports the plant
+    except LegacyLogError:  # the benchmark still reports the plant
         return None
     ok = np.all(np.isfinite(acc), axis=1)
     out = _stats(pitch[np.isfinite(pitch)], acc[ok])
