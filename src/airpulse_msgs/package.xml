@@ -17,6 +17,7 @@
 
   <exec_depend>rosidl_default_runtime</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <member_of_group>rosidl_interface_packages</member_of_group>
 
   <export>
