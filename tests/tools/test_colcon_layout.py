@@ -1,13 +1,17 @@
-"""`colcon build` of src/ gives the layout `ros2 run` and `ros2 launch` expect (issue 2)."""
+"""`colcon build` of src/, run exactly as the README says, gives the layout `ros2 run` and
+`ros2 launch` expect, and the installed nodes run from the install tree alone."""
 
 import os
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import REPO
+from airpulse_bridge.link import protocol as proto
+from tests.conftest import REPO, allocate_domain_id, graph_env
 
 EXECUTABLES = {
     'airpulse_bridge': ['board_bridge', 'sim_board'],
@@ -73,3 +77,49 @@ def test_installed_command_runs_from_sourced_workspace(colcon_install):
                          env=dict(os.environ, AMENT_PREFIX_PATH=sys.prefix))
     assert out.returncode == 0, out.stderr
     assert 'usage: airpulse' in out.stdout
+
+
+def test_installed_sim_board_finds_its_tables_and_streams_imu(colcon_install, tmp_path):
+    """The installed sim_board runs from the install tree (not the source checkout: its data
+    tables are package data of the installed airpulse_bridge) and streams IMU frames."""
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]
+    exe = colcon_install / 'airpulse_bridge' / 'lib' / 'airpulse_bridge' / 'sim_board'
+    env = graph_env(allocate_domain_id(), {'AMENT_PREFIX_PATH': sys.prefix})
+    env.pop('AIRPULSE_DATA', None)
+    script = f'source {colcon_install}/setup.bash && exec {exe} --ros-args -p listen:=tcp://127.0.0.1:{port}'
+    proc = subprocess.Popen(['bash', '-c', script], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    decoder, imu = proto.Decoder(), []
+    try:
+        deadline = time.monotonic() + 60
+        sock = None
+        while sock is None:
+            assert proc.poll() is None, proc.stdout.read()
+            try:
+                sock = socket.create_connection(('127.0.0.1', port), timeout=1.0)
+            except OSError:
+                assert time.monotonic() < deadline, 'installed sim_board never listened'
+                time.sleep(0.1)      # the process is still starting: poll its listening socket
+        with sock:
+            sock.settimeout(1.0)
+            while len(imu) < 20 and time.monotonic() < deadline:
+                try:
+                    data = sock.recv(65536)
+                except TimeoutError:
+                    continue
+                imu += [m for m in decoder.feed(data) if isinstance(m, proto.Imu)]
+    finally:
+        proc.terminate()
+        try:
+            out = proc.communicate(timeout=20)[0]
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out = proc.communicate()[0]
+    assert len(imu) >= 20, out
+    assert decoder.stats.crc_errors == 0 and decoder.stats.framing_errors == 0
+    python = f'python{sys.version_info.major}.{sys.version_info.minor}'
+    site = colcon_install / 'airpulse_bridge' / 'lib' / python
+    assert list(site.glob('site-packages/airpulse_bridge/sim/data/inertia_vs_flap_angle.csv'))
+    assert (colcon_install / 'airpulse_bridge' / 'share' / 'airpulse_bridge' / 'data' / 'README.md').is_file()
