@@ -339,7 +339,8 @@ def main(argv: list[str] | None = None) -> int:
     """``airpulse import-csv LOG.csv BAG [--trial auto|pitch|yaw] [--channel auto|offset|star]``."""
     parser = argparse.ArgumentParser(
         prog='airpulse import-csv',
-        description='Convert a legacy ground-station CSV (shared/data/README.md) into a rosbag2 MCAP bag.')
+        description='Convert a legacy ground-station CSV (examples/flight_logs/README.md) '
+                    'into a rosbag2 MCAP bag.')
     parser.add_argument('csv', help='the legacy log, e.g. examples/flight_logs/pitch_offset_trial2.csv.gz')
     parser.add_argument('bag', help='bag directory to create (must not exist or be empty)')
     parser.add_argument('--trial', choices=('auto', 'pitch', 'yaw'), default='auto',
