@@ -155,9 +155,9 @@ def test_pty_both_ways_and_reconnect(tmp_path):
         assert c.wait(lambda: c.opened == 2, timeout=2.0)
         assert time.monotonic() - t_back < 1.0
         assert link.reconnects == 1
-        board.write(enc.encode(p.Baro(99, 1.0, 2.0)))
+        board.write(enc.encode(p.Baro(99, 1.0e5, 2.0)))
         assert c.wait(lambda: len(c.msgs) == 6)
-        assert c.msgs[-1] == p.Baro(99, 1.0, 2.0)
+        assert c.msgs[-1] == p.Baro(99, 1.0e5, 2.0)
         assert link.decoder.stats.dropped_sequence == 0  # history reset on reconnect
     finally:
         link.stop()

@@ -99,7 +99,7 @@ def test_bad_crc_is_counted_and_skipped():
     raw[5] ^= 0x01
     bad = b'\x00' + cobs.encode(bytes(raw)) + b'\x00'
     d = p.Decoder()
-    assert d.feed(bad + bad + bad + p.encode(p.Baro(2, 1.0, 2.0), 1)) == [p.Baro(2, 1.0, 2.0)]
+    assert d.feed(bad + bad + bad + p.encode(p.Baro(2, 1.0e5, 2.0), 1)) == [p.Baro(2, 1.0e5, 2.0)]
     assert d.stats.crc_errors == 3 and d.stats.frames == 1
 
 
@@ -126,6 +126,62 @@ def test_non_finite_values_are_rejected_not_returned():
     d = p.Decoder()
     assert d.feed(_frame_from_raw(raw)) == []
     assert d.stats.invalid_values == 1
+
+
+# the attack: CRC-valid frames with finite but absurd values (gyro 1e30 rad/s, accel 3e38)
+OUT_OF_RANGE = [
+    ('IMU', '<I7f', (0, 1e30, 0.0, 9.8, 0.0, 0.0, 0.0, 25.0)),
+    ('IMU', '<I7f', (0, 0.0, 0.0, 3e38, 0.0, 0.0, 0.0, 25.0)),
+    ('IMU', '<I7f', (0, 0.0, 0.0, 9.8, 0.0, 0.0, 1e30, 25.0)),
+    ('IMU', '<I7f', (0, 157.0, 0.0, 9.8, 0.0, 0.0, 0.0, 25.0)),     # just beyond 16 g
+    ('IMU', '<I7f', (0, 0.0, 0.0, 9.8, 0.0, -34.92, 0.0, 25.0)),     # just beyond 2000 deg/s
+    ('IMU', '<I7f', (0, 0.0, 0.0, 9.8, 0.0, 0.0, 0.0, 500.0)),       # temperature
+    ('MAG', '<I3f', (0, 2.1e-3, 0.0, 0.0)),
+    ('MAG', '<I3f', (0, 0.0, 0.0, -45.0)),                            # microtesla sent as tesla
+    ('BARO', '<I2f', (0, 1.0, 20.0)),
+    ('BARO', '<I2f', (0, 2e5, 20.0)),
+    ('BARO', '<I2f', (0, 101325.0, -100.0)),
+    ('POWER', '<I3f', (0, -1.0, 0.5, 0.5)),
+    ('POWER', '<I3f', (0, 30.0, 0.5, 0.5)),
+    ('POWER', '<I3f', (0, 8.2, 0.5, 1e9)),
+]
+
+
+@pytest.mark.parametrize('name,fmt,values', OUT_OF_RANGE)
+def test_values_outside_the_sensor_range_are_invalid(name, fmt, values):
+    msg_id = {v: k for k, v in p.MSG_NAMES.items()}[name]
+    d = p.Decoder()
+    raw = bytes([p.PROTOCOL_VERSION, msg_id, 0, 0]) + struct.pack(fmt, *values)
+    assert d.feed(_frame_from_raw(raw)) == []
+    assert d.stats.invalid_values == 1 and d.stats.frames == 0
+
+
+def test_saturated_readings_at_the_full_scale_pass():
+    g, w = p.ACCEL_RANGE, p.GYRO_RANGE
+    msgs = [p.Imu(1, (g, -g, g), (w, -w, w), 85.0), p.Imu(2, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), -40.0),
+            p.Mag(3, (p.MAG_RANGE, -p.MAG_RANGE, 0.0)), p.Baro(4, 30_000.0, 85.0),
+            p.Baro(5, 125_000.0, -40.0),
+            p.Power(6, 0.0, (p.CURRENT_RANGE, -p.CURRENT_RANGE)), p.Power(7, 26.0, (0.0, 0.0))]
+    d = p.Decoder()
+    assert d.feed(b''.join(p.encode(m, i) for i, m in enumerate(msgs))) == msgs
+    assert d.stats.invalid_values == 0
+    # the document's numbers
+    assert p.ACCEL_RANGE == pytest.approx(16 * 9.80665, rel=1e-6)
+    assert p.GYRO_RANGE == pytest.approx(math.radians(2000.0), rel=1e-6)
+
+
+@pytest.mark.parametrize('sender,flags', [(p.SENDER_BOARD, 0x08), (p.SENDER_BOARD, 0x80),
+                                          (p.SENDER_BOARD, 0xFF), (2, 0), (255, p.HB_ARMED)])
+def test_heartbeat_flags_or_sender_out_of_range_are_invalid(sender, flags):
+    body = p.Heartbeat._BODY.pack(sender, flags, 1, 0, b'')
+    raw = bytes([p.PROTOCOL_VERSION, p.Heartbeat.MSG_ID, 0, 0]) + body
+    d = p.Decoder()
+    assert d.feed(_frame_from_raw(raw)) == []
+    assert d.stats.invalid_values == 1
+    ok = bytes([p.PROTOCOL_VERSION, p.Heartbeat.MSG_ID, 0, 1]) + p.Heartbeat._BODY.pack(
+        p.SENDER_BOARD, p.HB_FLAGS, 1, 0, b'')
+    all_flags = p.Heartbeat(sender=p.SENDER_BOARD, armed=True, watchdog_tripped=True, rc_override=True)
+    assert d.feed(_frame_from_raw(ok)) == [all_flags]
 
 
 def test_cobs_error_and_oversize_run_then_recovery():

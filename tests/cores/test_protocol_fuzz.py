@@ -36,7 +36,7 @@ def _random_message(r: random.Random):
                            rc_override=r.random() < 0.5, uptime_ms=r.getrandbits(32),
                            firmware_version=r.choice(['', 'fw', 'airpulse-1.2.3', '\u00e9' * 8]))
     if k == 1:
-        return p.Imu(ts, v(3, 160.0), v(3, 35.0), _f32(r.uniform(-40, 85)))
+        return p.Imu(ts, v(3, 156.0), v(3, 34.9), _f32(r.uniform(-40, 85)))
     if k == 2:
         return p.Mag(ts, v(3, 2e-3))
     if k == 3:
@@ -86,9 +86,10 @@ def _garbage(r: random.Random) -> bytes:
 
 
 def _well_formed_invalid(r: random.Random) -> bytes:
-    """A frame with a valid CRC whose content must still be refused (version, id, length, NaN)."""
-    body = p.Baro(1, 2.0, 3.0)._pack()
-    k = r.randrange(4)
+    """A frame with a valid CRC whose content must still be refused (version, id, length, NaN,
+    a value outside its sensor range, a HEARTBEAT flag byte out of range)."""
+    body = p.Baro(1, 2.0e4, 3.0)._pack()
+    k = r.randrange(5)
     if k == 0:
         header = bytes([p.PROTOCOL_VERSION, r.choice([0x00, 0x02, 0x15, 0x21, 0x31, 0xFF]), 0, 0])
     elif k == 1:
@@ -96,10 +97,20 @@ def _well_formed_invalid(r: random.Random) -> bytes:
     elif k == 2:
         header = bytes([p.PROTOCOL_VERSION, p.Baro.MSG_ID, 0, 0])
         body = body + r.randbytes(r.randint(1, 4)) if r.random() < 0.5 else body[:r.randint(0, 11)]
-    else:
+    elif k == 3:  # one IMU value non-finite or beyond the sensor's full scale, the rest plausible
         header = bytes([p.PROTOCOL_VERSION, p.Imu.MSG_ID, 0, 0])
-        body = p.struct.pack('<I7f', 0, *[r.choice([math.nan, math.inf, -math.inf, 1.0]) for _ in range(6)],
-                             math.nan)
+        values = [1.0, 0.0, 9.8, 0.1, -0.2, 0.3, 25.0]
+        i = r.randrange(7)
+        beyond = (157.0, -157.0) if i < 3 else ((35.0, -35.0) if i < 6 else (86.0, -41.0))
+        values[i] = r.choice([math.nan, math.inf, -math.inf, 1e30, -3e38, *beyond])
+        body = p.struct.pack('<I7f', 0, *values)
+    else:  # HEARTBEAT with an undefined flag bit or sender
+        header = bytes([p.PROTOCOL_VERSION, p.Heartbeat.MSG_ID, 0, 0])
+        if r.random() < 0.5:
+            sender, flags = p.SENDER_BOARD, r.randrange(8, 256)
+        else:
+            sender, flags = r.randrange(2, 256), 0
+        body = p.Heartbeat._BODY.pack(sender, flags, 1, 0, b'')
     raw = header + body
     return b'\x00' + p.cobs.encode(raw + p.CRC.pack(p.zlib.crc32(raw))) + b'\x00'
 

@@ -59,6 +59,8 @@ LEVEL_FATAL = 50
 HB_ARMED = 0x01
 HB_WATCHDOG_TRIPPED = 0x02
 HB_RC_OVERRIDE = 0x04
+HB_FLAGS = HB_ARMED | HB_WATCHDOG_TRIPPED | HB_RC_OVERRIDE
+"""Every defined flag bit; a HEARTBEAT with any other bit set is dropped (invalid value)."""
 
 RC_MAX_CHANNELS = 16
 N_SERVOS = 2
@@ -69,8 +71,39 @@ class ProtocolError(ValueError):
     """A message that cannot be encoded (a field out of its wire range)."""
 
 
-def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+def _f32(x: float) -> float:
+    return struct.unpack('<f', struct.pack('<f', x))[0]
+
+
+# --------------------------------------------------------------------------- sensor ranges
+# What each sensor of the paper's board can report at all (docs/protocol.md, section 4):
+# a decoded value outside its range (or NaN/inf) is dropped and counted as an invalid value.
+# Limits are float32, as the values on the wire, and inclusive, so a saturated reading passes.
+STANDARD_GRAVITY = 9.80665
+ACCEL_RANGE = _f32(16.0 * STANDARD_GRAVITY)
+"""ICM-42688-P accelerometer full scale, per axis: 16 g = 156.9 m/s^2."""
+GYRO_RANGE = _f32(math.radians(2000.0))
+"""ICM-42688-P gyroscope full scale, per axis: 2000 deg/s = 34.91 rad/s."""
+MAG_RANGE = _f32(2000e-6)
+"""BMM350 magnetometer full scale, per axis: 2000 uT = 2e-3 T."""
+PRESSURE_RANGE = (_f32(30_000.0), _f32(125_000.0))
+"""BMP390L pressure range: 300..1250 hPa [Pa]."""
+TEMPERATURE_RANGE = (_f32(-40.0), _f32(85.0))
+"""Operating range of the ICM-42688-P and the BMP390L [deg C]."""
+BUS_VOLTAGE_RANGE = (0.0, _f32(26.0))
+"""INA219 bus voltage range [V]."""
+CURRENT_RANGE = _f32(3.2)
+"""INA219 current full scale, per servo: +-320 mV over the board's 0.1 ohm shunt = +-3.2 A."""
+
+
+def _within(limit: float, *values: float) -> bool:
+    """Every value in [-limit, limit] (False for NaN and +-inf)."""
+    return all(-limit <= v <= limit for v in values)
+
+
+def _between(bounds: tuple[float, float], *values: float) -> bool:
+    lo, hi = bounds
+    return all(lo <= v <= hi for v in values)
 
 
 def _vec(v, n: int, name: str) -> tuple[float, ...]:
@@ -82,7 +115,8 @@ def _vec(v, n: int, name: str) -> tuple[float, ...]:
 
 # --------------------------------------------------------------------------- messages
 # Each message class: MSG_ID, _BODY (struct for the fixed part), _pack() -> bytes,
-# classmethod _unpack(body) -> message or None (None: non-finite floats).
+# classmethod _unpack(body) -> message or None (None: an invalid value: a float that is
+# non-finite or outside its sensor range, a flag byte out of range).
 
 
 @dataclass(frozen=True)
@@ -115,8 +149,10 @@ class Heartbeat:
         return self._BODY.pack(self.sender, flags, self.protocol_version, self.uptime_ms, fw)
 
     @classmethod
-    def _unpack(cls, body: bytes) -> Heartbeat:
+    def _unpack(cls, body: bytes) -> Heartbeat | None:
         sender, flags, pv, up, fw = cls._BODY.unpack(body)
+        if sender > SENDER_BOARD or flags & ~HB_FLAGS:
+            return None
         return cls(sender=sender, armed=bool(flags & HB_ARMED),
                    watchdog_tripped=bool(flags & HB_WATCHDOG_TRIPPED),
                    rc_override=bool(flags & HB_RC_OVERRIDE), uptime_ms=up, protocol_version=pv,
@@ -128,8 +164,9 @@ class Imu:
     """IMU (0x10), board -> host, 100-1000 Hz: ICM-42688-P sample, body FLU frame.
 
     ``accel`` [m/s^2] and ``gyro`` [rad/s] are float32 over the full sensor
-    range (+-16 g, +-2000 deg/s = +-34.9 rad/s): never clipped on the wire.
-    ``temperature`` [deg C]. ``timestamp_us``: board clock at sampling, u32 us
+    range (+-16 g, +-2000 deg/s = +-34.9 rad/s): never clipped on the wire;
+    beyond it (the sensor cannot report that) the frame is invalid.
+    ``temperature`` [deg C], -40..85. ``timestamp_us``: board clock at sampling, u32 us
     (wraps every 71.6 min; see board_clock).
     """
 
@@ -148,14 +185,15 @@ class Imu:
     @classmethod
     def _unpack(cls, body: bytes) -> Imu | None:
         t, ax, ay, az, gx, gy, gz, temp = cls._BODY.unpack(body)
-        if not _finite(ax, ay, az, gx, gy, gz, temp):
+        if not (_within(ACCEL_RANGE, ax, ay, az) and _within(GYRO_RANGE, gx, gy, gz)
+                and TEMPERATURE_RANGE[0] <= temp <= TEMPERATURE_RANGE[1]):
             return None
         return cls(t, (ax, ay, az), (gx, gy, gz), temp)
 
 
 @dataclass(frozen=True)
 class Mag:
-    """MAG (0x11), board -> host, BMM350 field in the body FLU frame [T] (tesla, SI)."""
+    """MAG (0x11), board -> host, BMM350 field in the body FLU frame [T] (tesla, SI), +-2000 uT per axis."""
 
     MSG_ID: ClassVar[int] = 0x11
     _BODY: ClassVar[struct.Struct] = struct.Struct('<I3f')
@@ -169,14 +207,14 @@ class Mag:
     @classmethod
     def _unpack(cls, body: bytes) -> Mag | None:
         t, x, y, z = cls._BODY.unpack(body)
-        if not _finite(x, y, z):
+        if not _within(MAG_RANGE, x, y, z):
             return None
         return cls(t, (x, y, z))
 
 
 @dataclass(frozen=True)
 class Baro:
-    """BARO (0x12), board -> host, BMP390L: ``pressure`` [Pa], ``temperature`` [deg C]."""
+    """BARO (0x12), board -> host, BMP390L: ``pressure`` [Pa] (300..1250 hPa), ``temperature`` [deg C]."""
 
     MSG_ID: ClassVar[int] = 0x12
     _BODY: ClassVar[struct.Struct] = struct.Struct('<I2f')
@@ -191,7 +229,7 @@ class Baro:
     @classmethod
     def _unpack(cls, body: bytes) -> Baro | None:
         t, p, temp = cls._BODY.unpack(body)
-        if not _finite(p, temp):
+        if not (_between(PRESSURE_RANGE, p) and _between(TEMPERATURE_RANGE, temp)):
             return None
         return cls(t, p, temp)
 
@@ -200,7 +238,7 @@ class Baro:
 class Power:
     """POWER (0x13), board -> host, INA219s: servo rail ``bus_voltage`` [V], ``servo_current`` [A].
 
-    Index 0 = left wing servo, 1 = right.
+    Index 0 = left wing servo, 1 = right. Ranges: 0..26 V, +-3.2 A per servo.
     """
 
     MSG_ID: ClassVar[int] = 0x13
@@ -217,7 +255,7 @@ class Power:
     @classmethod
     def _unpack(cls, body: bytes) -> Power | None:
         t, v, c0, c1 = cls._BODY.unpack(body)
-        if not _finite(v, c0, c1):
+        if not (_between(BUS_VOLTAGE_RANGE, v) and _within(CURRENT_RANGE, c0, c1)):
             return None
         return cls(t, v, (c0, c1))
 
@@ -370,7 +408,7 @@ class DecoderStats:
     oversize_errors: int = 0   # more than MAX_ENCODED bytes without a delimiter
     unknown_id: int = 0        # valid CRC, unknown message id
     bad_version: int = 0       # valid CRC, other protocol version
-    invalid_values: int = 0    # valid CRC, non-finite float or out-of-range flag
+    invalid_values: int = 0    # valid CRC, float non-finite or outside its sensor range, flag out of range
     dropped_sequence: int = 0  # sequence numbers missing, all streams
     dropped_by_id: dict[int, int] = field(default_factory=dict)
 
@@ -498,10 +536,6 @@ def message_from_fields(msg_type: str, fields: dict) -> Message:
     """Inverse of :func:`message_fields` for the message named ``msg_type`` (e.g. ``'IMU'``)."""
     cls = BY_ID[{v: k for k, v in MSG_NAMES.items()}[msg_type]]
     return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
-
-
-def _f32(x: float) -> float:
-    return struct.unpack('<f', struct.pack('<f', x))[0]
 
 
 def vector_messages() -> list[tuple[str, int, Message]]:

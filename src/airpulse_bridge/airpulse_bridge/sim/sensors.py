@@ -37,10 +37,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from airpulse_bridge.link.protocol import (  # the sensor ranges of docs/protocol.md
+    ACCEL_RANGE,  # m/s^2
+    CURRENT_RANGE,  # A
+    GYRO_RANGE,  # rad/s
+    MAG_RANGE,  # T
+)
+
 G0 = 9.81
-ACCEL_RANGE = 16.0 * G0                 # m/s^2
-GYRO_RANGE = math.radians(2000.0)       # rad/s
-MAG_RANGE = 2000e-6                     # T
 
 
 def _rot_T(q, v):
@@ -216,7 +220,7 @@ class PowerModel:
         while self._next <= t + 1e-9:
             self._next += self.period
         cur = self.currents_from_power(mech)
-        cur = tuple(max(0.0, c + self.rng.normal(0.0, self.noise)) for c in cur)
+        cur = tuple(min(CURRENT_RANGE, max(0.0, c + self.rng.normal(0.0, self.noise))) for c in cur)
         v = self.rail_voltage - self.output_resistance * (cur[0] + cur[1]) + self.rng.normal(0.0, 0.005)
         return v, (cur[0], cur[1])
 
