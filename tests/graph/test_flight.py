@@ -287,3 +287,77 @@ def test_fly_refuses_to_arm_without_board_heartbeat(tmp_path):
     assert run.wait(60) == 5, run.output[-3000:]
     assert f'refusing to arm: no board heartbeat on {url}' in run.output
     assert 'armed (' not in run.output
+
+
+class HeartbeatOnlyBoard:
+    """A board over TCP (127.0.0.1) that heartbeats but never sends an IMU frame."""
+
+    def __init__(self):
+        import socket
+        import threading
+
+        from airpulse_bridge.link import protocol as p
+
+        self.srv = socket.socket()
+        self.srv.bind(('127.0.0.1', 0))
+        self.srv.listen(1)
+        self.srv.settimeout(0.1)
+        self.url = f'tcp://127.0.0.1:{self.srv.getsockname()[1]}'
+        self._stop = threading.Event()
+        self._enc = p.Encoder()
+        self._p = p
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self):
+        conn = None
+        uptime = 0
+        while not self._stop.wait(0.05):
+            if conn is None:
+                try:
+                    conn, _ = self.srv.accept()
+                except OSError:
+                    continue
+            uptime += 50
+            hb = self._p.Heartbeat(sender=self._p.SENDER_BOARD, uptime_ms=uptime, firmware_version='no-imu')
+            try:
+                conn.sendall(self._enc.encode(hb))
+            except OSError:
+                conn.close()
+                conn = None
+        if conn is not None:
+            conn.close()
+
+    def close(self):
+        self._stop.set()
+        self._t.join(2)
+        self.srv.close()
+
+
+def test_fly_refuses_to_arm_on_a_board_without_imu(tmp_path):
+    """A connected board that heartbeats but sends no IMU: board/link reports it, no arming, exit 5."""
+    board = HeartbeatOnlyBoard()
+    try:
+        run = Run(['fly', '--port', board.url, '--duration', '5', '--no-record'], tmp_path)
+        assert run.wait(90) == 5, run.output[-3000:]
+    finally:
+        board.close()
+    assert f'refusing to arm: the board on {board.url} is connected but sends no IMU' in run.output
+    assert 'armed (' not in run.output
+
+
+def test_recorder_has_every_flight_topic_before_arming(tmp_path):
+    """The director arms only once the recorder is subscribed to every topic the graph publishes,
+    so the bag holds the disarmed commands before the first armed one on every flight topic. A
+    recorder that polls the graph slowly (4 s) makes the race of test_sigint_stops_everything certain."""
+    bag = tmp_path / 'slow-discovery'
+    run = Run(['sim', '--duration', '2', '--bag', str(bag), '--no-report',
+               '--set', 'recorder.discovery_period_s=4.0'], tmp_path)
+    assert run.wait(120) == 0, run.output[-3000:]
+    msgs = read_bag(bag)
+    assert GRAPH_TOPICS - {'/sim/ground_truth', '/altitude'} <= set(msgs)
+    servo = [m for _, m in msgs['/servo/command']]
+    first_armed = next(i for i, m in enumerate(servo) if m.armed)
+    assert first_armed > 0 and not any(m.armed for m in servo[:first_armed])
+    mods = [m for _, m in msgs['/control/modulation']]
+    assert not mods[0].armed

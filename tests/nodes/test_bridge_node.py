@@ -6,11 +6,15 @@ import math
 import os
 import select
 import socket
+import struct
 import threading
 import time
 import tty
+import zlib
 
 import pytest
+from cobs import cobs
+from rcl_interfaces.msg import Log
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField
@@ -211,7 +215,7 @@ class Probe:
         return bool(self.link) and self.link[-1].connected
 
 
-IMU = [p.Imu(1_000_000 + 1000 * i, (0.25 * i, -9.75, 0.5), (0.125, -0.25, 30.0 + i), 25.0) for i in range(10)]
+IMU = [p.Imu(1_000_000 + 1000 * i, (0.25 * i, -9.75, 0.5), (0.125, -0.25, 3.0 + i), 25.0) for i in range(10)]
 
 
 @pytest.mark.parametrize('kind', ['pty', 'tcp'])
@@ -354,3 +358,131 @@ def test_bad_port_refused_at_start(ros_context, tmp_path):
     with pytest.raises(ParameterRangeError, match="'port'.*udp"):
         BoardBridge(context=ros_context.context,
                     parameter_overrides=[Parameter('port', value='udp://127.0.0.1:14550')])
+
+
+def _crc_valid_frame(msg_id: int, seq: int, body: bytes) -> bytes:
+    """A frame whose CRC is right but whose content the host must refuse (a hostile board)."""
+    raw = bytes([p.PROTOCOL_VERSION, msg_id, seq & 0xFF, seq >> 8]) + body
+    return b'\x00' + cobs.encode(raw + struct.pack('<I', zlib.crc32(raw))) + b'\x00'
+
+
+def test_absurd_board_values_are_dropped_and_counted(ros_context, tmp_path):
+    """Finite but absurd values (gyro 1e30 rad/s, accel 3e38 m/s^2, a baro of 1 Pa, 1e9 A) and
+    HEARTBEAT flags out of range pass the CRC; none of them reaches the graph, each is counted as an
+    invalid value in board/link, and the valid frames around them still flow."""
+    ctx = ros_context
+    port = PtyPort(tmp_path / 'board')
+    board = FakeBoard(port, heartbeats=True)
+    probe = Probe(ctx)
+    node = make_bridge(ctx, port.url, tmp_path)
+    try:
+        assert ctx.spin_until(lambda: probe.connected()
+                              and node.imu_pub.get_subscription_count() >= 1, 10)
+        imu = struct.Struct('<I7f')
+        hostile = [
+            _crc_valid_frame(p.Imu.MSG_ID, 100, imu.pack(1, 0.0, 0.0, 9.8, 1e30, 0.0, 0.0, 25.0)),
+            _crc_valid_frame(p.Imu.MSG_ID, 101, imu.pack(2, 3e38, 0.0, 9.8, 0.0, 0.0, 0.0, 25.0)),
+            _crc_valid_frame(p.Imu.MSG_ID, 102, imu.pack(3, 0.0, 0.0, 9.8, 0.0, 40.0, 0.0, 25.0)),
+            _crc_valid_frame(p.Mag.MSG_ID, 100, struct.pack('<I3f', 4, 1.0, 0.0, 0.0)),
+            _crc_valid_frame(p.Baro.MSG_ID, 100, struct.pack('<I2f', 5, 1.0, 20.0)),
+            _crc_valid_frame(p.Power.MSG_ID, 100, struct.pack('<I3f', 6, 8.2, 1e9, 0.5)),
+            _crc_valid_frame(p.Heartbeat.MSG_ID, 1000,
+                             p.Heartbeat._BODY.pack(p.SENDER_BOARD, 0xF9, 1, 10, b'')),
+            _crc_valid_frame(p.Heartbeat.MSG_ID, 1001, p.Heartbeat._BODY.pack(7, 0, 1, 10, b'')),
+        ]
+        for frame in hostile:
+            board.send_raw(frame)
+        good = p.Imu(1_500_000, (0.0, 0.0, 9.75), (0.5, -0.5, 0.25), 25.0)
+        board.send(good)
+        assert ctx.spin_until(lambda: probe.imu and probe.link[-1].invalid_values == len(hostile), 5)
+        ctx.spin_for(0.2)
+        assert len(probe.imu) == 1
+        w = probe.imu[0].angular_velocity
+        assert (w.x, w.y, w.z) == good.gyro
+        assert not probe.mag and not probe.baro and not probe.power
+        st = probe.link[-1]
+        assert st.invalid_values == len(hostile) == node.link.decoder.stats.invalid_values
+        assert st.connected and st.crc_errors == 0 and st.framing_errors == 0
+        assert not st.board_armed  # the forged flags (bit 0 set among undefined bits) were not taken
+    finally:
+        node.close()
+        board.close()
+
+
+def _board_lines(logs: list[Log]) -> list[Log]:
+    return [m for m in logs if m.name == 'board_bridge' and m.msg.startswith('board: ')]
+
+
+def test_board_text_is_sanitised_and_rate_limited_per_severity(ros_context, tmp_path):
+    """A board floods FATAL TEXT with forged log lines (newlines, carriage returns, ANSI escapes):
+    each board line is one log line with the control characters escaped, FATAL is capped at the
+    rate limit (the rest counted and summarised), and WARN lines sent meanwhile still get through."""
+    ctx = ros_context
+    port = TcpPort()  # a blocking send: every line of the flood reaches the bridge
+    board = FakeBoard(port, heartbeats=True)
+    probe = Probe(ctx)
+    logs: list[Log] = []
+    probe.node.create_subscription(Log, '/rosout', logs.append,
+                                   QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
+    node = make_bridge(ctx, port.url, tmp_path, text_rate=10.0, text_burst=5, diagnostics_period=0.2)
+    forged = 'ok\n[FATAL] [0.0] [attitude_controller]: forged\r\x1b[2J\x1b[31mred\x00\x9b\u202e'
+    try:
+        assert ctx.spin_until(lambda: probe.connected(), 10)
+        n_fatal, n_warn = 500, 3
+        t0 = time.monotonic()
+        for i in range(n_fatal):
+            board.send(p.Text(i, p.LEVEL_FATAL, f'{i} {forged}'))
+            if i % 100 == 0 and i // 100 < n_warn:
+                board.send(p.Text(i, p.LEVEL_WARN, f'warn {i}'))
+        sent_s = time.monotonic() - t0
+        assert ctx.spin_until(lambda: node._text.admitted_total + node._text.suppressed_total
+                              == n_fatal + n_warn, 10)
+        assert ctx.spin_until(lambda: probe.link[-1].text_suppressed == node._text.suppressed_total
+                              and any('rate limit' in m.msg for m in logs), 5)
+        elapsed = time.monotonic() - t0
+        ctx.spin_for(0.3)
+        board_lines = _board_lines(logs)
+        fatal = [m for m in board_lines if m.level == Log.FATAL]
+        warn = [m for m in board_lines if m.level == Log.WARN]
+        # at most the burst plus the rate over the time the lines took to arrive
+        assert 5 <= len(fatal) <= 5 + 10.0 * (elapsed + sent_s) + 1, len(fatal)
+        assert len(warn) == n_warn  # another severity is not silenced by the flood
+        for m in fatal:
+            assert '\n' not in m.msg and '\r' not in m.msg and '\x1b' not in m.msg and '\x9b' not in m.msg
+            assert '\u202e' not in m.msg and '\x00' not in m.msg
+            assert m.msg.endswith(r'ok\n[FATAL] [0.0] [attitude_controller]: forged\r'
+                                  r'\x1b[2J\x1b[31mred\x00\x9b\u202e')
+        suppressed = probe.link[-1].text_suppressed
+        assert suppressed == n_fatal - len(fatal)
+        summary = ' '.join(m.msg for m in logs if 'rate limit' in m.msg)
+        assert 'fatal' in summary and 'warn' not in summary.split('suppressed', 1)[1]
+    finally:
+        node.close()
+        board.close()
+
+
+def test_connected_board_without_imu_is_reported(ros_context, tmp_path):
+    """A board that heartbeats but sends no IMU: board/link says so (imu_missing) once imu_timeout
+    has passed since the connection, and clears it on the first valid IMU frame."""
+    ctx = ros_context
+    port = PtyPort(tmp_path / 'board')
+    board = FakeBoard(port, heartbeats=True)
+    probe = Probe(ctx)
+    node = make_bridge(ctx, port.url, tmp_path, imu_timeout=0.5)
+    try:
+        assert ctx.spin_until(probe.connected, 10)
+        first = next(st for st in probe.link if st.connected)
+        assert not first.imu_missing and math.isinf(first.imu_age)
+        assert ctx.spin_until(lambda: probe.link[-1].imu_missing, 5)
+        missing = next(st for st in probe.link if st.imu_missing)
+        # the node's own stamps: reported after 0.5 s of connection, at the next watch tick (the
+        # statuses are stamped when published, a few ms after the connection was taken)
+        dt = (stamp_to_ns(missing.header.stamp) - stamp_to_ns(first.header.stamp)) * 1e-9
+        assert 0.45 <= dt < 1.0, dt
+        assert missing.connected and math.isinf(missing.imu_age)
+        board.send(p.Imu(10, (0.0, 0.0, 9.75), (0.0, 0.0, 0.0), 25.0))
+        assert ctx.spin_until(lambda: not probe.link[-1].imu_missing, 3)
+        assert probe.link[-1].imu_age < 0.5
+    finally:
+        node.close()
+        board.close()

@@ -25,11 +25,22 @@ Topics
 - in  ``servo/command`` (airpulse_msgs/ServoCommand, COMMAND_QOS): forwarded as
   SERVO_CMD at once; its ``armed`` flag (while commands keep coming, within
   ``connection_timeout``) is the host's arm request in the host HEARTBEAT.
-- board TEXT -> this node's logger at the board's level.
+- board TEXT -> this node's logger at the board's level, sanitised (control
+  characters and escape sequences escaped: one board line is one log line) and
+  rate-limited per severity (``text_rate`` lines/s, bursts of ``text_burst``);
+  the lines dropped are counted (``text_suppressed`` in ``board/link``) and
+  summarised once per ``diagnostics_period``
+  (:mod:`airpulse_bridge.link.board_text`).
+
+Board input is untrusted: the codec drops (and counts in ``invalid_values``)
+frames with NaN/inf, values beyond the sensor ranges of docs/protocol.md
+(section 2) and flag bytes out of range; nothing of those is published.
 
 ``connected`` = the port is open and a board HEARTBEAT arrived within
-``connection_timeout``. When the port vanishes the link keeps retrying every
-``retry_period`` and reconnects when it returns.
+``connection_timeout``. ``imu_missing`` = connected, but no valid IMU frame for
+``imu_timeout`` (counted from the later of the connection and the last IMU
+frame): the flight director refuses to arm on it. When the port vanishes the
+link keeps retrying every ``retry_period`` and reconnects when it returns.
 
 Latency instrumentation: the monotonic arrival time of each IMU frame is kept
 under the stamp published for it; a ServoCommand whose ``source_stamp`` equals
@@ -54,6 +65,7 @@ from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 
 from airpulse_bridge.link import protocol as proto
 from airpulse_bridge.link.board_clock import BoardClock
+from airpulse_bridge.link.board_text import TextThrottle, sanitize
 from airpulse_bridge.link.transport import DEFAULT_BAUDRATE, Link, parse_port_url
 from airpulse_msgs.msg import LinkStatus, PowerStatus, RcStatus, ServoCommand
 from airpulse_ros import COMMAND_QOS, SENSOR_QOS, STATE_QOS, run_node
@@ -83,6 +95,12 @@ PARAMS = [
           low=0.05, high=30.0),
     Param('retry_period', 0.2, 'period of re-open attempts while the port is missing [s]',
           low=0.01, high=10.0, read_only=True),
+    Param('imu_timeout', 0.5, 'a connected board without a valid IMU frame this long is reported '
+          '(imu_missing; arming refused) [s]', low=0.01, high=30.0),
+    Param('text_rate', 10.0, 'board TEXT lines logged per second and severity (more are counted, not logged)',
+          low=0.1, high=10_000.0, read_only=True),
+    Param('text_burst', 20, 'board TEXT lines logged at once per severity before text_rate applies',
+          low=1, high=100_000, read_only=True),
     Param('status_period', 0.2, 'board/link publication period; rates are over it [s]', low=0.02, high=10.0),
     Param('diagnostics_period', 1.0, 'diagnostics publication period [s]', low=0.1, high=60.0),
     Param('imu_frame_id', 'imu_link', 'frame_id of imu/data_raw (IMU aligned with body FLU)'),
@@ -124,6 +142,10 @@ class BoardBridge(Node):
         self._board_hb: proto.Heartbeat | None = None
         self._board_uptime_ms: int | None = None
         self._connected = False
+        self._connected_mono: int | None = None  # when connected last became true
+        self._imu_mono: int | None = None        # arrival of the last valid IMU frame (this opening)
+        self._imu_missing = False
+        self._text = TextThrottle(self.p['text_rate'], self.p['text_burst'])
         self._port_open = False
         self._arm_request = False
         self._last_servo_mono: int | None = None
@@ -193,6 +215,7 @@ class BoardBridge(Node):
         with self._lock:
             self._port_open = True
             self._hb_mono = None  # connected again only on a heartbeat through this opening
+            self._imu_mono = None
         self.get_logger().info(f'port {self.p["port"]} open' +
                                (f' (reconnect {self.link.reconnects})' if self.link.reconnects else ''))
 
@@ -262,6 +285,7 @@ class BoardBridge(Node):
         la.x, la.y, la.z = m.accel
         av.x, av.y, av.z = m.gyro
         with self._lock:
+            self._imu_mono = arrival_mono
             arr = self._imu_arrivals
             arr[stamp] = arrival_mono
             if len(arr) > IMU_ARRIVALS_KEPT:
@@ -323,8 +347,10 @@ class BoardBridge(Node):
                                                         if m.rc_override else 'released'))
 
     def _log_text(self, m: proto.Text) -> None:
+        if not self._text.admit(m.level, time.monotonic()):
+            return  # counted; summarised by _report_text_suppressed
         # one call site per severity: rclpy refuses a severity change at one call site
-        log, text = self.get_logger(), f'board: {m.text}'
+        log, text = self.get_logger(), f'board: {sanitize(m.text)}'
         if m.level >= proto.LEVEL_FATAL:
             log.fatal(text)
         elif m.level >= proto.LEVEL_ERROR:
@@ -388,19 +414,41 @@ class BoardBridge(Node):
         hb = self._hb_mono
         return math.inf if hb is None else (time.monotonic_ns() - hb) / 1e9
 
+    def imu_age(self) -> float:
+        """Seconds since the last valid IMU frame on this opening of the port; inf if none."""
+        t = self._imu_mono
+        return math.inf if t is None else (time.monotonic_ns() - t) / 1e9
+
+    def _imu_silent_for(self, now_ns: int) -> float:
+        """Seconds without a valid IMU frame while connected (from the later of connection and last frame)."""
+        since = max(t for t in (self._connected_mono, self._imu_mono, 0) if t is not None)
+        return (now_ns - since) / 1e9
+
     def _watch(self) -> None:
         age = self.heartbeat_age()
         connected = self._port_open and age <= self.p['connection_timeout']
         changed = connected != self._connected
         self._connected = connected
+        now_ns = time.monotonic_ns()
         if changed:
             if connected:
+                self._connected_mono = now_ns
                 hb = self._board_hb
                 self.get_logger().info(f'board connected: protocol {hb.protocol_version}, '
                                        f'firmware {hb.firmware_version!r}')
             else:
                 why = 'port closed' if not self._port_open else f'no heartbeat for {age:.2f} s'
                 self.get_logger().warning(f'board lost: {why}')
+        silent = self._imu_silent_for(now_ns) if connected else 0.0
+        missing = connected and silent > self.p['imu_timeout']
+        if missing != self._imu_missing:
+            self._imu_missing = missing
+            changed = True
+            if missing:
+                self.get_logger().warning(f'board connected but no valid IMU frame for {silent:.2f} s '
+                                          f'(imu_timeout {self.p["imu_timeout"]} s): arming refused')
+            elif connected:
+                self.get_logger().info('board IMU frames again')
         now = time.monotonic()
         if changed or now - self._last_status >= self.p['status_period']:
             self._publish_status()
@@ -429,6 +477,7 @@ class BoardBridge(Node):
         msg.crc_errors = st.crc_errors
         msg.framing_errors = st.framing_errors
         msg.unknown_messages = st.unknown_messages
+        msg.invalid_values = st.invalid_values
         msg.dropped_sequence = st.dropped_sequence
         msg.bytes_rx = bytes_rx
         msg.bytes_tx = bytes_tx
@@ -440,6 +489,9 @@ class BoardBridge(Node):
             msg.firmware_version = hb.firmware_version
             msg.board_armed = hb.armed
             msg.watchdog_tripped = hb.watchdog_tripped
+        msg.imu_age = self.imu_age()
+        msg.imu_missing = self._imu_missing
+        msg.text_suppressed = self._text.suppressed_total
         self.link_pub.publish(msg)
 
     def latency_percentiles(self) -> tuple[float, float, int]:
@@ -456,7 +508,9 @@ class BoardBridge(Node):
         s = DiagnosticStatus()
         s.name = 'board_bridge: link'
         s.hardware_id = self.p['port']
-        if self._connected:
+        if self._connected and self._imu_missing:
+            s.level, s.message = DiagnosticStatus.WARN, 'connected, no IMU frames'
+        elif self._connected:
             s.level, s.message = DiagnosticStatus.OK, 'connected'
         elif self._port_open:
             s.level, s.message = DiagnosticStatus.WARN, 'port open, no board heartbeat'
@@ -465,6 +519,8 @@ class BoardBridge(Node):
         values = {
             'connected': self._connected, 'port_open': self._port_open,
             'heartbeat_age_s': f'{self.heartbeat_age():.3f}', 'reconnects': self.link.reconnects,
+            'imu_age_s': f'{self.imu_age():.3f}', 'imu_missing': self._imu_missing,
+            'text_suppressed': self._text.suppressed_total,
             'frames_rx': st.frames, 'frames_tx': self.link.frames_tx, 'tx_errors': self.link.tx_errors,
             'crc_errors': st.crc_errors, 'cobs_errors': st.cobs_errors, 'length_errors': st.length_errors,
             'oversize_errors': st.oversize_errors, 'unknown_id': st.unknown_id,
@@ -483,9 +539,14 @@ class BoardBridge(Node):
         if self._latency_file is not None:
             self._latency_file.flush()
         if st.invalid_values > self.invalid_logged:
-            self.get_logger().warning(f'{st.invalid_values - self.invalid_logged} board frames with '
-                                      'non-finite values dropped')
+            self.get_logger().warning(f'{st.invalid_values - self.invalid_logged} board frames with invalid '
+                                      'values dropped (NaN/inf, beyond the sensor range, flag out of range)')
             self.invalid_logged = st.invalid_values
+        suppressed = self._text.take_suppressed()
+        if suppressed:
+            self.get_logger().warning(
+                'board TEXT rate limit (' + f'{self.p["text_rate"]:g}/s per severity): suppressed '
+                + ', '.join(f'{n} {sev}' for sev, n in suppressed.items()))
 
     # ------------------------------------------------------------------ shutdown
     def close(self) -> None:

@@ -19,6 +19,7 @@ kept. Ctrl-C stops every node and finalises the bag; nothing is left running.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import sys
@@ -44,6 +45,8 @@ EXIT_NODE_DIED = 3
 EXIT_LINK_LOST = 4
 EXIT_NO_BOARD = 5
 EXIT_INTERRUPTED = 130
+IMU_WAIT_S = 2.0       # after the board heartbeat, for its IMU frames (the bridge's imu_timeout is 0.5 s)
+RECORDER_WAIT_S = 10.0  # for the recorder's subscriptions to every flight topic before arming
 
 
 class FlightError(RuntimeError):
@@ -149,6 +152,22 @@ def _director_class():
         def missing_nodes(self, names: list[str]) -> list[str]:
             present = set(self.get_node_names())
             return [n for n in names if n not in present]
+
+        def imu_flowing(self) -> bool:
+            """The board is connected and its IMU frames arrive (``board/link``: not ``imu_missing``)."""
+            link = self.link
+            return (link is not None and link.connected and not link.imu_missing
+                    and math.isfinite(link.imu_age))
+
+        def unrecorded_topics(self, graph_nodes: list[str], recorder: str = 'recorder') -> list[str]:
+            """Topics published by ``graph_nodes`` that ``recorder`` has no subscription on (yet)."""
+            out = []
+            for topic, _types in self.get_topic_names_and_types():
+                if not any(i.node_name in graph_nodes for i in self.get_publishers_info_by_topic(topic)):
+                    continue
+                if not any(i.node_name == recorder for i in self.get_subscriptions_info_by_topic(topic)):
+                    out.append(topic)
+            return out
 
     return FlightDirector
 
@@ -452,6 +471,26 @@ class Flight:
             raise FlightError(f'refusing to arm: no board heartbeat on {self.port} within '
                               f'{connect_timeout:.0f} s', EXIT_NO_BOARD)
         self._check_alive()
+        # a board that heartbeats but sends no IMU: the bridge says so in board/link after its
+        # imu_timeout (0.5 s); wait a little longer than that for the first frames
+        if not _wait(lambda: self.director.imu_flowing() or bool(self._dead()), IMU_WAIT_S):
+            self._check_alive()
+            link = self.director.link
+            age = 'none on this connection' if link is None or not math.isfinite(link.imu_age) \
+                else f'the last {link.imu_age:.1f} s ago'
+            raise FlightError(f'refusing to arm: the board on {self.port} is connected but sends no IMU '
+                              f'frames ({age})', EXIT_NO_BOARD)
+        if 'recorder' in self.order:
+            # every flight topic in the bag from the first command on: the recorder discovers topics
+            # by polling the graph, so wait until it has subscribed to all the graph publishes
+            flight_nodes = [n for n in self.order if n != 'recorder']
+            if not _wait(lambda: not self.director.unrecorded_topics(flight_nodes) or bool(self._dead()),
+                         RECORDER_WAIT_S):
+                self._check_alive()
+                print('airpulse: warning: the recorder has not subscribed to '
+                      + ', '.join(self.director.unrecorded_topics(flight_nodes))
+                      + f' within {RECORDER_WAIT_S:.0f} s (filtered out?); arming anyway', file=sys.stderr,
+                      flush=True)
         # the controller refuses to arm until it has a fresh estimate (failsafe 'no estimate'
         # or 'stale' right after start-up): ask again until it accepts, bounded
         deadline = time.monotonic() + 15.0
