@@ -4,7 +4,8 @@
 import numpy as np
 import pytest
 
-from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE, LegacyLogError, read_legacy_csv
+from airpulse_bringup.analysis.errors import AnalysisError
+from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE, read_legacy_csv
 from tests.conftest import FLIGHT_LOG
 
 TRIAL = FLIGHT_LOG
@@ -67,16 +68,16 @@ def test_malformed_file_names_the_line(tmp_path, mutate, line, what):
     rows = [_row(1000.0 + 10 * i, [0.1 * i, 0.2]) for i in range(4)]
     header, rows = mutate(header, rows)
     path = _write(tmp_path, header, rows)
-    with pytest.raises(LegacyLogError, match=rf'log\.csv:{line}: .*{what}'):
+    with pytest.raises(AnalysisError, match=rf'log\.csv:{line}: .*{what}'):
         read_legacy_csv(path)
 
 
 def test_empty_and_missing_file(tmp_path):
     empty = tmp_path / 'empty.csv'
     empty.write_text('')
-    with pytest.raises(LegacyLogError, match='empty.csv:1: empty'):
+    with pytest.raises(AnalysisError, match='empty.csv:1: empty'):
         read_legacy_csv(empty)
-    with pytest.raises(LegacyLogError, match='cannot open'):
+    with pytest.raises(AnalysisError, match='cannot open'):
         read_legacy_csv(tmp_path / 'nope.csv')
 
 

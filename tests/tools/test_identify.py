@@ -11,6 +11,7 @@ import pytest
 from scipy import signal
 
 from airpulse_bringup.analysis import identify as ident
+from airpulse_bringup.analysis import oe
 from tests.conftest import FLIGHT_LOG
 from tests.tools.test_bag_reader import stamp, write_test_bag
 
@@ -38,34 +39,34 @@ def _reference(n=2000, seed=1):
 def _synthetic(noise=0.5, seed=1):
     num, den = _true_model()
     v = _reference(seed=seed)
-    y = ident.simulate_oe(num, den, v, DT, delay=TRUE_DELAY, v0=-20.0, y0=-18.0, x0=[2.0, 0.0, 0.0])
+    y = oe.simulate_oe(num, den, v, DT, delay=TRUE_DELAY, v0=-20.0, y0=-18.0, x0=[2.0, 0.0, 0.0])
     return v, y + np.random.default_rng(seed + 10).normal(scale=noise, size=len(y))
 
 
 def test_simulation_is_zoh_state_space_with_delay_and_offsets():
     num, den = _true_model()
     v = _reference(400)
-    y = ident.simulate_oe(num, den, v, DT, delay=5, v0=-20.0, y0=3.0)
+    y = oe.simulate_oe(num, den, v, DT, delay=5, v0=-20.0, y0=3.0)
     # independent reference: scipy's ZOH discretisation of tf2ss, simulated by dlsim
     sysd = signal.cont2discrete(signal.tf2ss(num, den), DT, method='zoh')
     u = np.r_[np.full(5, v[0]), v[:-5]] + 20.0
     _, yref, _ = signal.dlsim(sysd[:4] + (DT,), u)
     assert np.allclose(y, 3.0 + yref[:, 0], atol=1e-9)
     # a free response from x0 (observable canonical: y = x[0]) decays at the poles' rate
-    yf = ident.simulate_oe(num, den, np.zeros(400), DT, x0=[1.0, 0.0, 0.0])
+    yf = oe.simulate_oe(num, den, np.zeros(400), DT, x0=[1.0, 0.0, 0.0])
     assert yf[0] == pytest.approx(1.0) and abs(yf[-1]) < 0.05
 
 
 def test_fit_percent_and_rmse():
     y = np.array([1.0, 2.0, 3.0, 4.0])
-    assert ident.fit_percent(y, y) == pytest.approx(100.0)
-    assert ident.fit_percent(y, np.full(4, 2.5)) == pytest.approx(0.0)
-    assert ident.rmse(y, y + 2.0) == pytest.approx(2.0)
+    assert oe.fit_percent(y, y) == pytest.approx(100.0)
+    assert oe.fit_percent(y, np.full(4, 2.5)) == pytest.approx(0.0)
+    assert oe.rmse(y, y + 2.0) == pytest.approx(2.0)
 
 
 def test_arx_prescreen_finds_the_delay():
     v, y = _synthetic()
-    arx = ident.arx_prescreen(v, y, DT, orders=(2, 3), delays=range(0, 21))
+    arx = oe.arx_prescreen(v, y, DT, orders=(2, 3), delays=range(0, 21))
     assert arx['delays'][0]['delay'] in (TRUE_DELAY - 1, TRUE_DELAY, TRUE_DELAY + 1)
 
 
@@ -96,13 +97,13 @@ def test_identify_rejects_bad_data():
     with pytest.raises(ValueError, match='finite'):
         ident.identify(np.r_[np.nan, np.zeros(499)], np.zeros(500), DT)
     with pytest.raises(ValueError, match='m < n'):
-        ident.fit_oe(np.arange(100.0), np.arange(100.0), DT, 2, 2, 0)
+        oe.fit_oe(np.arange(100.0), np.arange(100.0), DT, 2, 2, 0)
 
 
 def _bag(tmp_path):
     num, den = _true_model()
     v = _reference(1500, seed=3)
-    y = ident.simulate_oe(num, den, v, DT, delay=TRUE_DELAY, v0=-20.0, y0=-18.0)
+    y = oe.simulate_oe(num, den, v, DT, delay=TRUE_DELAY, v0=-20.0, y0=-18.0)
     y = y + np.random.default_rng(4).normal(scale=0.1, size=len(y))
     t0 = 1_760_000_000_000_000_000
     ts = [t0 + k * 10_000_000 for k in range(len(v))]
@@ -194,7 +195,7 @@ def test_command_input_star_channel_is_dimensionless(tmp_path):
     """G_u from control/modulation: on the STAR channel the command is A_s (no degrees)."""
     num, den = _true_model()
     a = np.repeat(np.random.default_rng(7).uniform(-0.3, 0.3, size=10), 100)
-    y = ident.simulate_oe(num, den, a, DT, delay=3, y0=-20.0) + 0.05 * np.random.default_rng(8).normal(
+    y = oe.simulate_oe(num, den, a, DT, delay=3, y0=-20.0) + 0.05 * np.random.default_rng(8).normal(
         size=len(a))
     t0 = 1_760_000_000_000_000_000
     ts = [t0 + k * 10_000_000 for k in range(len(a))]

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from airpulse_bringup.analysis import import_csv, report
+from airpulse_bringup.analysis import import_csv, metrics, report
 
 FIGURES = ('pitch.png', 'yaw.png', 'servo.png', 'power.png', 'accel.png')
 G0 = 9.80665
@@ -79,7 +79,7 @@ def test_legacy_log_figures_and_summary(legacy_report):
 
 def test_printed_summary(legacy_report):
     summary, _ = legacy_report
-    text = report.format_summary(summary)
+    text = metrics.format_summary(summary)
     assert f'pitch tracking RMSE {summary["pitch_rmse_deg"]:.2f} deg' in text
     assert f'mean power          {summary["mean_power_w"]:.2f} W' in text
     assert 'settling: samples from 2 s after the flight start' in text
@@ -206,26 +206,26 @@ def test_sim_flight_numbers_by_design(sim_report):
 def test_resettling_after_a_failsafe_is_not_tracking(tmp_path):
     bag = tmp_path / 'flight'
     make_sim_bag(bag, failsafe=(8.0, 8.2))
-    summary = report.summarize(bag)
+    summary = metrics.summarize(bag)
     # 600 settled samples without it, minus 0.2 s in failsafe and the 2 s after it ended
     assert summary['pitch']['settled_samples'] == pytest.approx(600 - 20 - 200, abs=3)
     assert summary['pitch_rmse_deg'] == pytest.approx(BIAS_DEG, abs=1e-3)
     # with a shorter exclusion the re-settling error is counted
-    short = report.summarize(bag, step_exclusion_s=1.0)
+    short = metrics.summarize(bag, step_exclusion_s=1.0)
     assert short['pitch_rmse_deg'] > BIAS_DEG + 2.0
 
 
 def test_within_after():
     t = np.arange(0.0, 5.0, 0.5)
-    assert list(t[report.within_after(t, np.array([1.0, 3.2]), 1.0)]) == [1.0, 1.5, 3.5, 4.0]
-    assert not report.within_after(t, np.zeros(0), 1.0).any()
+    assert list(t[metrics.within_after(t, np.array([1.0, 3.2]), 1.0)]) == [1.0, 1.5, 3.5, 4.0]
+    assert not metrics.within_after(t, np.zeros(0), 1.0).any()
 
 
 def test_settled_mask_definition():
     t = np.arange(0.0, 10.0, 0.5)
     t_ref = np.array([0.0, 4.0, 4.5, 8.0])
     ref = np.array([0.0, 0.1, 0.2, 0.2])   # a two-sample ramp at 4.0..4.5 s, then constant
-    mask = report.settled_mask(t, t_ref, ref, t_start=1.0, settle_s=2.0, step_exclusion_s=1.0)
+    mask = metrics.settled_mask(t, t_ref, ref, t_start=1.0, settle_s=2.0, step_exclusion_s=1.0)
     assert list(t[mask]) == [3.0, 3.5, 5.5, 6.0, 6.5, 7.0, 7.5, 8.0, 8.5, 9.0, 9.5]
 
 

@@ -48,7 +48,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from airpulse_bringup.analysis.legacy_log import is_legacy_csv
+from airpulse_bringup.analysis.errors import AnalysisError
+from airpulse_bringup.analysis.flightlog import FlightLog, open_log, stamp_s
+from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE, LegacyLog
 
 CSV_COLUMNS = ('t', 'roll', 'pitch', 'yaw', 'roll_rate', 'pitch_rate', 'yaw_rate', 'pitch_slow',
                'pitch_harmonic_amplitude', 'pitch_harmonic_phase', 'roll_slow', 'roll_harmonic_amplitude',
@@ -57,10 +59,6 @@ CSV_COLUMNS = ('t', 'roll', 'pitch', 'yaw', 'roll_rate', 'pitch_rate', 'yaw_rate
 LEGACY_COLUMNS = ('legacy_pitch', 'legacy_pitch_slow', 'legacy_roll', 'legacy_roll_slow')
 
 DEG = math.pi / 180.0
-
-
-class EstimateError(RuntimeError):
-    """A bad input, output or parameter; main() prints it and returns 2."""
 
 
 # --------------------------------------------------------------------------- parameters
@@ -86,7 +84,7 @@ def resolve_parameters(params_file: str | None = None, overrides: list[str] | No
         try:
             doc = yaml.safe_load(Path(params_file).read_text()) or {}
         except (OSError, yaml.YAMLError) as exc:
-            raise EstimateError(f'--params-file {params_file}: {exc}') from None
+            raise AnalysisError(f'--params-file {params_file}: {exc}') from None
         for key in ('/**', node_name, '/' + node_name):
             section = (doc.get(key) or {}).get('ros__parameters') or {} if isinstance(doc, dict) else {}
             for name, value in section.items():
@@ -97,7 +95,7 @@ def resolve_parameters(params_file: str | None = None, overrides: list[str] | No
         if not sep:
             name, sep, text = item.partition('=')
         if not sep or name not in table:
-            raise EstimateError(f'-p {item!r}: expected NAME:=VALUE with NAME one of {", ".join(table)}')
+            raise AnalysisError(f'-p {item!r}: expected NAME:=VALUE with NAME one of {", ".join(table)}')
         values[name] = _parse_value(text)
     for name, value in values.items():
         p = table[name]
@@ -106,10 +104,10 @@ def resolve_parameters(params_file: str | None = None, overrides: list[str] | No
             value = float(value)
             values[name] = value
         if type(value) is not type(default) and not (isinstance(default, list) and isinstance(value, list)):
-            raise EstimateError(f'parameter {name!r} = {value!r}: expected a {type(default).__name__}')
+            raise AnalysisError(f'parameter {name!r} = {value!r}: expected a {type(default).__name__}')
         problem = p.check(value)
         if problem is not None:
-            raise EstimateError(f'parameter {name!r} = {value!r} is out of range; allowed: {problem}')
+            raise AnalysisError(f'parameter {name!r} = {value!r} is out of range; allowed: {problem}')
     return values
 
 
@@ -129,9 +127,9 @@ def make_estimator(p: dict[str, Any]):
 
 # --------------------------------------------------------------------------- inputs
 @dataclass
-class Flight:
-    """Time-ordered input events: ('imu', t, gyro, accel, frame, stamp_ns), ('mag', t, xyz),
-    ('cpg', t, phase, rate, armed), ('baro', t, pressure, stamp_ns)."""
+class EstimatorInput:
+    """A flight's estimator inputs, time-ordered events: ('imu', t, gyro, accel, frame, stamp_ns),
+    ('mag', t, xyz), ('cpg', t, phase, rate, armed), ('baro', t, pressure, stamp_ns)."""
 
     events: list[tuple]
     source: str
@@ -139,19 +137,13 @@ class Flight:
     notes: list[str] = field(default_factory=list)
 
 
-def read_legacy(path: Path, unwrap: bool = True) -> Flight:
-    from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE, LegacyLogError, read_legacy_csv
-
-    try:
-        log = read_legacy_csv(path)
-    except LegacyLogError as exc:
-        raise EstimateError(str(exc)) from None
+def read_legacy(log: LegacyLog, unwrap: bool = True) -> EstimatorInput:
     try:
         t, acc = log.body_accel_mps2()
         _, gyro = log.body_gyro_rad_s(unwrap=unwrap)
         _, raw = log.body_gyro_rad_s()
     except KeyError as exc:
-        raise EstimateError(str(exc)) from None
+        raise AnalysisError(str(exc)) from None
     notes = [MOUNTING_NOTE]
     if unwrap:
         fixed = int(np.count_nonzero(np.any(np.abs(gyro - raw) > 1e-9, axis=1)))
@@ -166,62 +158,47 @@ def read_legacy(path: Path, unwrap: bool = True) -> Flight:
             legacy[key] = fn()
         except KeyError:
             pass
-    return Flight(events, f'legacy CSV {path}', legacy, notes)
+    return EstimatorInput(events, f'legacy CSV {log.path}', legacy, notes)
 
 
-def _stamp_s(stamp) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
-def read_bag(path: Path) -> Flight:
-    from airpulse_bringup.recording.reader import BagError, read_messages, topic_names
-
-    try:
-        names = {n.lstrip('/') for n in topic_names(path)}
-    except BagError as exc:
-        raise EstimateError(str(exc)) from None
-    if 'imu/data_raw' not in names:
-        raise EstimateError(f'{path}: no imu/data_raw topic (has: {", ".join(sorted(names)) or "none"})')
-    wanted = [n for n in ('imu/data_raw', 'imu/mag', 'cpg/state', 'baro/pressure') if n in names]
+def read_bag(log: FlightLog) -> EstimatorInput:
+    if not log.rows('imu/data_raw'):
+        raise AnalysisError(f'{log.path}: no imu/data_raw topic (has: {log.describe_topics()})')
+    wanted = [n for n in ('imu/data_raw', 'imu/mag', 'cpg/state', 'baro/pressure') if log.rows(n)]
     events: list[tuple] = []
     skipped = 0
-    try:
-        for topic, msg, _log_ns in read_messages(path, wanted):
-            try:
-                if topic == 'imu/data_raw':
-                    st = msg.header.stamp
-                    w, a = msg.angular_velocity, msg.linear_acceleration
-                    events.append(('imu', _stamp_s(st), (float(w.x), float(w.y), float(w.z)),
-                                   (float(a.x), float(a.y), float(a.z)), str(msg.header.frame_id),
-                                   st.sec * 1_000_000_000 + st.nanosec))
-                elif topic == 'imu/mag':
-                    f = msg.magnetic_field
-                    events.append(('mag', _stamp_s(msg.header.stamp), (float(f.x), float(f.y), float(f.z))))
-                elif topic == 'cpg/state':
-                    events.append(('cpg', _stamp_s(msg.header.stamp),
-                                   0.5 * (msg.phase_left + msg.phase_right),
-                                   0.5 * (msg.phase_rate_left + msg.phase_rate_right), bool(msg.armed)))
-                elif topic == 'baro/pressure':
-                    st = msg.header.stamp
-                    events.append(('baro', _stamp_s(st), float(msg.fluid_pressure),
-                                   st.sec * 1_000_000_000 + st.nanosec))
-            except AttributeError:
-                skipped += 1
-    except BagError as exc:
-        raise EstimateError(str(exc)) from None
+    for topic, msg, _log_ns in log.messages:
+        try:
+            if topic == 'imu/data_raw':
+                st = msg.header.stamp
+                w, a = msg.angular_velocity, msg.linear_acceleration
+                events.append(('imu', stamp_s(st), (float(w.x), float(w.y), float(w.z)),
+                               (float(a.x), float(a.y), float(a.z)), str(msg.header.frame_id),
+                               st.sec * 1_000_000_000 + st.nanosec))
+            elif topic == 'imu/mag':
+                f = msg.magnetic_field
+                events.append(('mag', stamp_s(msg.header.stamp), (float(f.x), float(f.y), float(f.z))))
+            elif topic == 'cpg/state':
+                events.append(('cpg', stamp_s(msg.header.stamp),
+                               0.5 * (msg.phase_left + msg.phase_right),
+                               0.5 * (msg.phase_rate_left + msg.phase_rate_right), bool(msg.armed)))
+            elif topic == 'baro/pressure':
+                st = msg.header.stamp
+                events.append(('baro', stamp_s(st), float(msg.fluid_pressure),
+                               st.sec * 1_000_000_000 + st.nanosec))
+        except AttributeError:
+            skipped += 1
     notes = [f'topics used: {", ".join(wanted)}']
     if skipped:
         notes.append(f'{skipped} messages without the expected fields skipped')
-    return Flight(events, f'bag {path}', {}, notes)
+    return EstimatorInput(events, f'bag {log.path}', {}, notes)
 
 
-def read_input(path: str | Path, unwrap: bool = True) -> Flight:
-    p = Path(path)
-    if not p.exists():
-        raise EstimateError(f'{p}: no such file or bag directory')
-    if p.is_file() and is_legacy_csv(p):
-        return read_legacy(p, unwrap)
-    return read_bag(p)
+def read_input(path: str | Path, unwrap: bool = True) -> EstimatorInput:
+    log = open_log(path, ('imu', 'mag', 'cpg', 'baro'))
+    if isinstance(log, LegacyLog):
+        return read_legacy(log, unwrap)
+    return read_bag(log)
 
 
 # --------------------------------------------------------------------------- the run
@@ -235,7 +212,7 @@ class RunResult:
     cpu_seconds: float
 
 
-def run(flight: Flight, p: dict[str, Any]) -> RunResult:
+def run(flight: EstimatorInput, p: dict[str, Any]) -> RunResult:
     """Feed every event to the estimator core in time order; collect the outputs."""
     from airpulse_estimator.altitude import BaroAltitude
 
@@ -302,7 +279,7 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def legacy_columns(flight: Flight, t: np.ndarray) -> list[np.ndarray]:
+def legacy_columns(flight: EstimatorInput, t: np.ndarray) -> list[np.ndarray]:
     out = []
     for key in LEGACY_COLUMNS:
         if key in flight.legacy and len(flight.legacy[key][0]):
@@ -313,7 +290,7 @@ def legacy_columns(flight: Flight, t: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-def write_csv(path: Path, result: RunResult, flight: Flight) -> None:
+def write_csv(path: Path, result: RunResult, flight: EstimatorInput) -> None:
     header = list(CSV_COLUMNS)
     extra = []
     if flight.legacy:
@@ -330,7 +307,7 @@ def write_csv(path: Path, result: RunResult, flight: Flight) -> None:
                 values += [_fmt(float(col[i])) for col in extra]
                 w.writerow(values)
     except OSError as exc:
-        raise EstimateError(f'{path}: cannot write: {exc.strerror}') from None
+        raise AnalysisError(f'{path}: cannot write: {exc.strerror}') from None
 
 
 def write_bag(path: Path, result: RunResult, p: dict[str, Any]) -> dict[str, int]:
@@ -344,7 +321,7 @@ def write_bag(path: Path, result: RunResult, p: dict[str, Any]) -> dict[str, int
     try:
         writer = BagWriter(path)
     except (FileExistsError, OSError) as exc:
-        raise EstimateError(f'{path}: {exc}') from None
+        raise AnalysisError(f'{path}: {exc}') from None
     d = p['orientation_stddev'] ** 2
     body_frame = p['body_frame_id']
     with writer:
@@ -411,7 +388,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f'  {note}')
         result = run(flight, p)
         if not result.rows:
-            raise EstimateError(f'{args.input}: no IMU sample produced an estimate '
+            raise AnalysisError(f'{args.input}: no IMU sample produced an estimate '
                                 f'(counters: {result.counters})')
         out = Path(args.output)
         written = []
@@ -424,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.csv_too:
                 write_csv(Path(args.csv_too), result, flight)
                 written.append(f'{args.csv_too} ({len(result.rows)} rows)')
-    except EstimateError as exc:
+    except AnalysisError as exc:
         print(f'airpulse estimate: error: {exc}', file=sys.stderr)
         return 2
     c = result.counters

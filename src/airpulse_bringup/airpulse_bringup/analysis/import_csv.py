@@ -9,7 +9,7 @@ through our nodes (``imu/data_raw`` into the estimator), plotted
 (``airpulse report``) and analysed next to a simulated one.
 
 Parsing and the mounting quirk are :mod:`airpulse_bringup.analysis.legacy_log`'s
-(:func:`read_legacy_csv`, whose :class:`LegacyLogError` names the line of a
+(:func:`read_legacy_csv`, whose :class:`AnalysisError` names the line of a
 malformed file; exit status 2 here). The first data row (a start-up artefact)
 is dropped, as the reader does. Times are the ground station's receive times
 (ms since the Unix epoch -> ns); the board sent three packets per ~10 ms
@@ -137,7 +137,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
 
     ``summary['counts']`` maps each topic to its message count (``imu/data_raw``
     equals ``LegacyLog.rows``, the complete IMU rows). Raises
-    :class:`airpulse_bringup.analysis.legacy_log.LegacyLogError` for a malformed file
+    :class:`airpulse_bringup.analysis.errors.AnalysisError` for a malformed file
     (before anything is written) and FileExistsError if the bag exists.
     """
     from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
@@ -351,12 +351,12 @@ def main(argv: list[str] | None = None) -> int:
                         help='keep the legacy gyro as logged (it wraps modulo 655.36 deg/s)')
     args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
 
-    from airpulse_bringup.analysis.legacy_log import LegacyLogError
+    from airpulse_bringup.analysis.errors import AnalysisError
 
     try:
         summary = convert(args.csv, args.bag, trial=args.trial, channel=args.channel,
                           unwrap_gyro=args.unwrap_gyro)
-    except LegacyLogError as exc:
+    except AnalysisError as exc:
         print(f'airpulse import-csv: malformed log: {exc}', file=sys.stderr)
         return 2
     except (FileExistsError, ValueError, OSError) as exc:

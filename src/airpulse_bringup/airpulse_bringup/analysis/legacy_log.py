@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from airpulse_bringup.analysis.errors import AnalysisError
+
 G0 = 9.80665
 """Standard gravity (m/s^2) used to convert the logged accelerometer (g)."""
 
@@ -60,10 +62,6 @@ MOUNTING_NOTE = (
     'body pitch = roll_6 (REP 103, + = nose down, unchanged); body roll = -pitch_6; '
     'slow pitch = LRS_pitch; slow roll = -LRS_roll; degrees -> radians.'
 )
-
-
-class LegacyLogError(ValueError):
-    """A legacy CSV that does not follow the format; the message names the line."""
 
 
 @dataclass
@@ -203,13 +201,13 @@ def _parse_float(text: str, path: Path, line: int, column: str) -> float:
     try:
         return float(text)
     except ValueError:
-        raise LegacyLogError(f'{path}:{line}: column {column!r}: not a number: {text!r}') from None
+        raise AnalysisError(f'{path}:{line}: column {column!r}: not a number: {text!r}') from None
 
 
 def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
     """Parse a legacy ground-station CSV into a :class:`LegacyLog`.
 
-    Rules (each violation raises :class:`LegacyLogError` naming the line):
+    Rules (each violation raises :class:`AnalysisError` naming the line):
     the header is ``NAME_x, NAME_y`` pairs; every data row has the header's
     number of fields (an entirely blank line is skipped); a cell is blank or
     a number; in a pair both cells are blank or both present; times are
@@ -224,30 +222,30 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
         else:
             handle = open(path, newline='', encoding='utf-8-sig')
     except OSError as exc:
-        raise LegacyLogError(f'{path}: cannot open: {exc.strerror}') from None
+        raise AnalysisError(f'{path}: cannot open: {exc.strerror}') from None
     with handle:
         reader = csv.reader(handle)
         try:
             header = next(reader)
         except StopIteration:
-            raise LegacyLogError(f'{path}:1: empty file (no header)') from None
+            raise AnalysisError(f'{path}:1: empty file (no header)') from None
         except csv.Error as exc:
-            raise LegacyLogError(f'{path}:1: {exc}') from None
+            raise AnalysisError(f'{path}:1: {exc}') from None
         except (OSError, EOFError, UnicodeDecodeError) as exc:   # a corrupt .gz, not text
-            raise LegacyLogError(f'{path}: cannot read: {exc}') from None
+            raise AnalysisError(f'{path}: cannot read: {exc}') from None
         header = [h.strip() for h in header]
         if len(header) < 2 or len(header) % 2:
-            raise LegacyLogError(f'{path}:1: header must be NAME_x,NAME_y pairs; got {len(header)} columns')
+            raise AnalysisError(f'{path}:1: header must be NAME_x,NAME_y pairs; got {len(header)} columns')
         names: list[str] = []
         for i in range(0, len(header), 2):
             hx, hy = header[i], header[i + 1]
             if not (hx.endswith('_x') and hy.endswith('_y') and hx[:-2] == hy[:-2] and hx[:-2]):
-                raise LegacyLogError(
+                raise AnalysisError(
                     f'{path}:1: columns {i + 1},{i + 2} must be a NAME_x,NAME_y pair; got {hx!r},{hy!r}')
             names.append(hx[:-2])
         if len(set(names)) != len(names):
             dup = sorted({n for n in names if names.count(n) > 1})
-            raise LegacyLogError(f'{path}:1: duplicate signal names {dup}')
+            raise AnalysisError(f'{path}:1: duplicate signal names {dup}')
 
         width = len(header)
         nan = math.nan
@@ -260,7 +258,7 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
                 if all(not c.strip() for c in row):  # an entirely empty line or row
                     continue
                 if len(row) != width:
-                    raise LegacyLogError(f'{path}:{line}: {len(row)} fields, header has {width}')
+                    raise AnalysisError(f'{path}:{line}: {len(row)} fields, header has {width}')
                 trow = [nan] * len(names)
                 vrow = [nan] * len(names)
                 for k, name in enumerate(names):
@@ -269,12 +267,12 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
                         continue
                     if not cx or not cy:
                         missing = f'{name}_x' if not cx else f'{name}_y'
-                        raise LegacyLogError(
+                        raise AnalysisError(
                             f'{path}:{line}: signal {name!r}: {missing} blank but not its pair')
                     tx = _parse_float(cx, path, line, f'{name}_x')
                     vy = _parse_float(cy, path, line, f'{name}_y')
                     if not math.isfinite(tx):
-                        raise LegacyLogError(f'{path}:{line}: signal {name!r}: time {cx!r} is not finite')
+                        raise AnalysisError(f'{path}:{line}: signal {name!r}: time {cx!r} is not finite')
                     if math.isfinite(vy):
                         trow[k] = tx
                         vrow[k] = vy
@@ -282,14 +280,14 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
                 values.append(vrow)
                 line_numbers.append(line)
         except csv.Error as exc:
-            raise LegacyLogError(f'{path}:{reader.line_num}: {exc}') from None
+            raise AnalysisError(f'{path}:{reader.line_num}: {exc}') from None
         except (OSError, EOFError, UnicodeDecodeError) as exc:   # a corrupt or truncated .gz, not text
-            raise LegacyLogError(f'{path}: cannot read: {exc}') from None
+            raise AnalysisError(f'{path}: cannot read: {exc}') from None
 
     if drop_first_row and times:
         times, values, line_numbers = times[1:], values[1:], line_numbers[1:]
     if not times:
-        raise LegacyLogError(f'{path}: no data rows after the header')
+        raise AnalysisError(f'{path}: no data rows after the header')
     t_arr = np.asarray(times, dtype=np.float64)
     v_arr = np.asarray(values, dtype=np.float64)
     signals: dict[str, tuple[np.ndarray, np.ndarray]] = {}

@@ -35,6 +35,9 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
+from airpulse_bringup.analysis.errors import AnalysisError
+from airpulse_bringup.analysis.flightlog import FlightLog, open_log
+
 __all__ = ['PhaseAverage', 'phase_average', 'cycle_starts_from_phase', 'cycle_starts_from_servo',
            'lowpass', 'load_bag_signal', 'main']
 
@@ -259,41 +262,28 @@ def phase_average(t, x, cycle_starts, cycles: int | None = 40, n_points: int = 2
 
 
 # ----------------------------------------------------------------------------- bags
-def _series(path, topic, fld):
-    from airpulse_bringup.recording import reader as bag_reader
-
-    try:
-        t, s, x = bag_reader.series(path, topic, 'header.stamp', fld)
-        if np.all(s > 0):
-            return s, x
-        return t, x
-    except bag_reader.BagError as exc:
-        if 'header' not in str(exc):
-            raise
-    return bag_reader.series(path, topic, fld)
-
-
 def load_bag_signal(path, topic: str, fld: str, phase_source: str = 'auto', wing: str = 'left',
                     servo_crossing: str = 'down'):
     """(t, x, cycle_starts, description) from a bag: the signal ``topic.fld`` and the
     wingbeat boundaries from ``cpg/state`` (``phase_<wing>``) or, when absent (or
     ``phase_source='servo'``), ``servo/command`` ``angle[0|1]``. Times are header
     stamps when the messages carry them, else log times."""
-    from airpulse_bringup.recording import reader as bag_reader
-
-    names = {n.lstrip('/') for n in bag_reader.topic_names(path)}
-    t, x = _series(path, topic, fld)
+    log = open_log(path, ('cpg', 'servo'), topics=[topic])
+    if not isinstance(log, FlightLog):
+        raise AnalysisError(f'{path}: a legacy CSV; import it first (airpulse import-csv)')
+    names = log.present
+    _, t, x = log.series(topic, fld)
     idx = 0 if wing == 'left' else 1
     if phase_source in ('auto', 'cpg') and 'cpg/state' in names:
-        tp, ph = _series(path, 'cpg/state', f'phase_{wing}')
+        _, tp, ph = log.series('cpg', f'phase_{wing}')
         starts = cycle_starts_from_phase(tp, ph)
         src = f'cpg/state.phase_{wing} (omega = 0 crossings)'
     elif phase_source in ('auto', 'servo') and 'servo/command' in names:
-        ts, ang = _series(path, 'servo/command', f'angle[{idx}]')
+        _, ts, ang = log.series('servo', f'angle[{idx}]')
         starts = cycle_starts_from_servo(ts, ang, servo_crossing)
         src = f'servo/command.angle[{idx}] ({servo_crossing}ward crossings of its running mean)'
     else:
-        raise ValueError(f'{path}: no {"cpg/state" if phase_source == "cpg" else ""}'
+        raise AnalysisError(f'{path}: no {"cpg/state" if phase_source == "cpg" else ""}'
                          f'{" or " if phase_source == "auto" else ""}'
                          f'{"servo/command" if phase_source != "cpg" else ""} topic to segment wingbeats '
                          f'(topics: {", ".join(sorted(names))})')
@@ -376,8 +366,6 @@ def main(argv: list[str] | None = None) -> int:
         print('airpulse phase-average: --points must be >= 8', file=sys.stderr)
         return 2
     try:
-        from airpulse_bringup.recording.reader import BagError
-
         t, x, starts, src = load_bag_signal(args.bag, args.topic, args.field, args.phase_source, args.wing,
                                             args.servo_crossing)
         x = x * args.scale
@@ -389,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
             keep &= t <= t_first + args.end
         res = phase_average(t[keep], x[keep], starts, cycles=args.cycles or None, n_points=args.points,
                             select=args.select, lowpass_hz=args.lowpass, max_gap_fraction=args.max_gap)
-    except (BagError, ValueError, OSError) as exc:
+    except (AnalysisError, ValueError, OSError) as exc:
         print(f'airpulse phase-average: {exc}', file=sys.stderr)
         return 2
     res.info.update({'topic': args.topic, 'field': args.field, 'segmentation': src, 'scale': args.scale})

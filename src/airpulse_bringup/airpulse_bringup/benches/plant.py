@@ -78,7 +78,8 @@ def run(duration: float, dt: float) -> dict:
 
 def flight_log_stats() -> dict | None:
     """The same statistics of the real flight (None if the log is unavailable)."""
-    from airpulse_bringup.analysis.legacy_log import LegacyLogError, example_log, read_legacy_csv
+    from airpulse_bringup.analysis.errors import AnalysisError
+    from airpulse_bringup.analysis.legacy_log import example_log, read_legacy_csv
 
     try:
         log = read_legacy_csv(example_log())
@@ -86,7 +87,7 @@ def flight_log_stats() -> dict | None:
         _, pitch = log.body_pitch_rad()
         _, cur_l = log.signal('adc')
         _, cur_r = log.signal('vol')
-    except LegacyLogError:  # the benchmark still reports the plant
+    except AnalysisError:  # the benchmark still reports the plant
         return None
     ok = np.all(np.isfinite(acc), axis=1)
     out = _stats(pitch[np.isfinite(pitch)], acc[ok])
