@@ -10,6 +10,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>airpulse_msgs</exec_depend>
+  <exec_depend>airpulse_estimator</exec_depend>
 
   <exec_depend>rcl_interfaces</exec_depend>
   <test_depend>python3-pytest</test_depend>

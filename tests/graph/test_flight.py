@@ -128,6 +128,19 @@ def test_pitch_steps_tracked(tmp_path, channel):
     assert np.ptp([getattr(m, other) for m in mods]) == 0.0
 
 
+def test_heading_held_through_pitch_steps(tmp_path):
+    """The yaw loop on the heading (twist about the world vertical) holds it through the pitch steps:
+    the report's yaw has no spike above 20 deg (the Euler yaw of the same flight swings by >100 deg
+    where the wingbeat takes the pitch near -90 deg; measured max |heading error| 4.7 deg)."""
+    bag = tmp_path / 'pitch-heading'
+    run = Run(['sim', '--duration', '20', '--set', 'attitude_controller.profile_track_yaw=true',
+               '--bag', str(bag)], tmp_path)
+    assert run.wait(120) == 0, run.output[-4000:]
+    yaw = summary_of(bag)['yaw']
+    assert yaw['settled_samples'] > 1000, yaw
+    assert yaw['max_abs_error_deg'] < 20.0, yaw
+
+
 # A turn the P-only yaw loop tracks on both channels: 30 deg at 10 deg/s from 3 s, at the -15 deg pitch of
 # Fig. 5F's last level. (At -34 deg nose-up the differential offset's roll/yaw coupling turns the heading
 # the wrong way first and 90 deg at 20 deg/s saturates delta_d: the ROS-free plant flies that too.)

@@ -129,7 +129,7 @@ def make_sim_bag(path: Path, failsafe: tuple[float, float] | None = None) -> Non
             wing = math.sin(2 * math.pi * F_WB * t)
             pitch = slow + math.radians(AMP_DEG) * wing
             yaw = math.remainder(YAW_REF + math.radians(YAW_ERR_DEG), 2 * math.pi)   # wrapped: about -3.12
-            att = AttitudeEstimate(pitch=pitch, pitch_slow=slow, roll=0.01, yaw=yaw)
+            att = AttitudeEstimate(pitch=pitch, pitch_slow=slow, roll=0.0, yaw=yaw)
             att.header.stamp = stamp
             w.write_message('attitude', att, ns)
             st = ControllerStatus(armed=armed, pitch_reference=ref, pitch_feedback=slow,
@@ -201,6 +201,39 @@ def test_sim_flight_numbers_by_design(sim_report):
     # yaw tracked: constant reference, settled from ARM + 2 s to DISARM
     assert summary['yaw']['settled_samples'] == pytest.approx(800, abs=3)
     assert summary['yaw']['rmse_deg'] == pytest.approx(YAW_ERR_DEG, abs=1e-6)
+    assert summary['yaw']['max_abs_error_deg'] == pytest.approx(YAW_ERR_DEG, abs=1e-6)
+
+
+def test_yaw_is_the_heading_through_minus_90_pitch(tmp_path):
+    """The wingbeat swings the pitch through -90 deg: the message's Euler yaw flips by ~180 deg there,
+    the report's yaw (the heading, the twist about the world vertical) stays on the designed 2 deg."""
+    from airpulse_bringup.recording.writer import BagWriter
+    from airpulse_estimator.madgwick import quat_multiply, quat_to_euler
+    from airpulse_msgs.msg import AttitudeEstimate, ControllerStatus
+    from airpulse_ros.stamps import ns_to_stamp
+
+    heading = math.radians(40.0 + YAW_ERR_DEG)
+    twist = (math.cos(0.5 * heading), 0.0, 0.0, math.sin(0.5 * heading))
+    axis = np.array([0.1, 1.0, 0.0]) / math.hypot(0.1, 1.0)      # horizontal: a swing, no twist
+    t0, yaw_off = 1_765_000_000 * 10**9, 0.0
+    with BagWriter(tmp_path / 'flight') as w:
+        for k in range(600):
+            ns = t0 + k * 10_000_000
+            angle = math.radians(-55.0 + 45.0 * math.sin(2 * math.pi * F_WB * k / 100.0))
+            swing = (math.cos(0.5 * angle), *(math.sin(0.5 * angle) * axis))
+            roll, pitch, yaw = quat_to_euler(*quat_multiply(twist, swing))
+            yaw_off = max(yaw_off, abs(math.remainder(yaw - heading, 2 * math.pi)))
+            att = AttitudeEstimate(roll=roll, pitch=pitch, pitch_slow=math.radians(-55.0), yaw=yaw)
+            att.header.stamp = ns_to_stamp(ns)
+            w.write_message('attitude', att, ns)
+            st = ControllerStatus(armed=True, pitch_reference=math.radians(-55.0),
+                                  yaw_reference=math.radians(40.0))
+            st.header.stamp = ns_to_stamp(ns)
+            w.write_message('control/status', st, ns)
+    assert yaw_off > math.radians(120.0)                          # the Euler yaw flips
+    summary = report.summarize(tmp_path / 'flight')
+    assert summary['yaw']['rmse_deg'] == pytest.approx(YAW_ERR_DEG, abs=1e-6)
+    assert summary['yaw']['max_abs_error_deg'] == pytest.approx(YAW_ERR_DEG, abs=1e-6)
 
 
 def test_resettling_after_a_failsafe_is_not_tracking(tmp_path):

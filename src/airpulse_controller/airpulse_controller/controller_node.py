@@ -9,7 +9,9 @@ appendix "State estimation and PID tuning".
 Topics
 - in  ``attitude`` (airpulse_msgs/AttitudeEstimate, COMMAND_QOS): pitch feedback
   ``pitch_slow`` (the RLS slow pitch, as the paper) or ``pitch``; yaw feedback
-  the Madgwick ``yaw``.
+  the heading of the Madgwick attitude, its twist about the world vertical
+  (``airpulse_estimator.heading``: defined near -90 deg pitch, where the Euler
+  ``yaw`` jumps).
 - in  ``attitude/setpoint`` (airpulse_msgs/AttitudeSetpoint): used when
   ``reference`` = "topic".
 - out ``control/modulation`` (airpulse_msgs/Modulation, COMMAND_QOS): one per
@@ -65,6 +67,7 @@ from airpulse_controller.references import (
     TopicReference,
     make_profile,
 )
+from airpulse_estimator.heading import heading_from_euler
 from airpulse_msgs.msg import AttitudeEstimate, AttitudeSetpoint, ControllerStatus, LinkStatus, Modulation
 from airpulse_ros import COMMAND_QOS, STATE_QOS, ns_to_stamp, run_node, stamp_to_ns
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
@@ -417,7 +420,7 @@ class AttitudeControllerNode(Node):
         stamp_ns = stamp_to_ns(msg.header.stamp)
         self._last_rx_ns = stamp_ns if self._last_rx_ns is None else max(self._last_rx_ns, stamp_ns)
         pitch_meas = float(getattr(msg, self.p['pitch_feedback']))
-        yaw_meas = float(msg.yaw)
+        yaw_meas = heading_from_euler(float(msg.roll), float(msg.pitch), float(msg.yaw))
         if not (math.isfinite(pitch_meas) and math.isfinite(yaw_meas)):
             self._enter_failsafe('non-finite')
             self._publish(stamp_ns, self.law.allocator.neutral(), None, None, None)

@@ -16,7 +16,10 @@ Summary numbers (printed by ``airpulse report``, and written as ``summary.json``
   and not in failsafe nor within ``step_exclusion_s`` after a failsafe ended
   (when ``control/status`` exists).
   The raw-pitch RMSE and the mean error over the same samples are given too;
-  yaw likewise (wrapped error) when the yaw reference is tracked;
+  yaw likewise (wrapped error, and its largest magnitude) when the yaw reference is tracked;
+  "yaw" is the HEADING, the twist of the attitude about the world vertical
+  (``airpulse_estimator.heading``), not the message's Z-Y-X Euler yaw, which
+  jumps by up to 180 deg where the wingbeat swings the pitch near -90 deg;
 - **oscillation**: the dominant frequency of the raw pitch (peak of the
   Hann-windowed, zero-padded spectrum of the detrended, uniformly resampled
   pitch, 1..15 Hz) and the wingbeat amplitude sqrt(2) * RMS(pitch - pitch_slow)
@@ -39,6 +42,7 @@ import numpy as np
 
 from airpulse_bringup.analysis.errors import AnalysisError
 from airpulse_bringup.analysis.flightlog import FlightLog
+from airpulse_estimator.heading import heading_from_euler
 
 __all__ = ['FlightSeries', 'G0', 'OSC_BAND_HZ', 'SETTLE_S', 'STEP_EXCLUSION_S', 'dominant_frequency',
            'format_summary', 'settled_mask', 'summarize', 'summary_of', 'within_after']
@@ -87,8 +91,11 @@ class FlightSeries:
         self.t_att = t_s(att)
         self.pitch = col(att, lambda m: m.pitch)
         self.pitch_slow = col(att, lambda m: m.pitch_slow)
-        self.yaw = col(att, lambda m: m.yaw)
         self.roll = col(att, lambda m: m.roll)
+        # yaw = the heading, twist about the world vertical (defined near -90 deg pitch, where the
+        # Euler yaw of the message jumps); the Euler yaw is kept apart
+        self.yaw_euler = col(att, lambda m: m.yaw)
+        self.yaw = heading_from_euler(self.roll, self.pitch, self.yaw_euler)
 
         # references: what the controller used (control/status), else the setpoint topic
         self.ref_source = None
@@ -281,7 +288,8 @@ def summary_of(f: FlightSeries, settle_s: float, step_exclusion_s: float) -> dic
                 ymask &= _hold(f.t_ref, f.armed, f.t_att)
                 ymask &= ~within_after(f.t_att, f.reengaged, step_exclusion_s)
             yerr = np.angle(np.exp(1j * (f.yaw - yref)))[ymask]
-            s['yaw'] = {'settled_samples': int(ymask.sum()), 'rmse_deg': _deg(_rms(yerr))}
+            s['yaw'] = {'settled_samples': int(ymask.sum()), 'rmse_deg': _deg(_rms(yerr)),
+                        'max_abs_error_deg': _deg(float(np.max(np.abs(yerr)))) if len(yerr) else None}
     flying = f.in_flight(f.t_att)
     residual = (f.pitch - f.pitch_slow)[flying]
     pitch.update({
@@ -371,7 +379,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f'(pitch std {num(p["std_deg"], ".1f", " deg")}, slow {num(p["slow_std_deg"], ".1f", " deg")})',
     ]
     if 'yaw' in s:
-        lines.append(f'  yaw tracking RMSE   {num(s["yaw"]["rmse_deg"], ".2f", " deg")}')
+        lines.append(f'  yaw tracking RMSE   {num(s["yaw"]["rmse_deg"], ".2f", " deg")} '
+                     f'(max |error| {num(s["yaw"].get("max_abs_error_deg"), ".1f", " deg")}; heading)')
     if 'power' in s:
         cur = s['power']['mean_current_a'] or [None, None]
         lines.append(f'  mean power          {num(s["power"]["mean_w"], ".2f", " W")} (servo current L '

@@ -11,7 +11,8 @@ module makes those pictures from a bag, PNG via matplotlib's Agg backend
 - ``pitch.png``: raw pitch, RLS slow pitch, reference [deg]; below it the
   pitch modulation command (delta_s [deg] on the offset channel, A_s on STAR);
   samples outside the settled window (see below) shaded;
-- ``yaw.png``: yaw and its reference [deg] and the differential command;
+- ``yaw.png``: heading (twist about the world vertical) and its reference [deg] and the
+  differential command;
 - ``servo.png``: the two servo pulse widths [us], whole flight and a 2 s zoom;
 - ``power.png``: per-servo current [A] and total servo power [W] with its mean;
 - ``accel.png``: body forward/left/up acceleration [g] and the magnitude.
@@ -116,7 +117,7 @@ def _plot_yaw(f: FlightSeries, summary, out: Path) -> Path:
     has_mod = f.t_mod is not None
     fig, axes = _figure(2 if has_mod else 1)
     ax = axes[0]
-    ax.plot(f.t_att, np.degrees(np.unwrap(f.yaw)), color='tab:green', lw=1.0, label='yaw')
+    ax.plot(f.t_att, np.degrees(np.unwrap(f.yaw)), color='tab:green', lw=1.0, label='heading')
     if f.t_ref is not None and f.track_yaw:
         ax.step(f.t_ref, np.degrees(f.yaw_ref), where='post', color='k', ls='--', lw=1.2, label='reference')
     title = 'Yaw' + (' tracking' if f.track_yaw else ' (not tracked)')
