@@ -90,7 +90,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 A_ADMISSIBLE = 0.5          # |A| < 0.5 (paper Eq. S3M)
 A_MAX_DEFAULT = 0.45        # configured margin inside the admissible domain
@@ -232,7 +231,12 @@ def exogenous_phase(p, frequency_hz: float, rate_hz: float, alpha: float | None 
     if alpha is not None:
         if not 0.0 < alpha <= 1.0:
             raise ValueError(f'alpha {alpha!r} must lie in (0, 1]')
-        x = lfilter([alpha], [1.0, alpha - 1.0], x, zi=[(1.0 - alpha) * x[0]])[0]
+        smooth = np.empty_like(x)
+        acc = x[0]
+        for n, value in enumerate(x):
+            acc += alpha * (value - acc)
+            smooth[n] = acc
+        x = smooth
     rate = math.pi * frequency_hz * (x if variable == 'r' else 1.0 / x)
     return omega0 + np.cumsum(rate) / rate_hz, rate
 
