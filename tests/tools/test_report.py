@@ -231,7 +231,7 @@ def test_yaw_is_the_heading_through_minus_90_pitch(tmp_path):
             st.header.stamp = ns_to_stamp(ns)
             w.write_message('control/status', st, ns)
     assert yaw_off > math.radians(120.0)                          # the Euler yaw flips
-    summary = report.summarize(tmp_path / 'flight')
+    summary = metrics.summarize(tmp_path / 'flight')
     assert summary['yaw']['rmse_deg'] == pytest.approx(YAW_ERR_DEG, abs=1e-6)
     assert summary['yaw']['max_abs_error_deg'] == pytest.approx(YAW_ERR_DEG, abs=1e-6)
 
