@@ -33,6 +33,14 @@ board_bridge:
     status_period: 0.2
     imu_frame_id: imu_link
     latency_log: ''                   # path: log imu_stamp_ns,arrival_ns,sent_ns per SERVO_CMD
+    realtime:                         # airpulse_ros/realtime.py; airpulse sim/fly: on unless --no-realtime
+      enabled: true
+      priority: 46                    # executor and middleware threads
+      reader_priority: 48             # the port reader: the highest of the chain
+      cpus: ''                        # any CPU
+      lock_memory: true
+      gc: freeze                      # collected at a known point (a timer), never inside a callback
+      gc_period: 1.0
 
 estimator:
   ros__parameters:
@@ -55,6 +63,13 @@ estimator:
     rls_use_cpg_phase: true           # the paper's adaptive regressor from cpg/state
     rls_cpg_timeout: 0.1
     baro_reference_samples: 10
+    realtime:                         # airpulse_ros/realtime.py; airpulse sim/fly: on unless --no-realtime
+      enabled: true
+      priority: 43
+      cpus: ''                        # any CPU
+      lock_memory: true
+      gc: freeze                      # collected at a known point (a timer), never inside a callback
+      gc_period: 1.0
 
 attitude_controller:
   ros__parameters:
@@ -80,6 +95,13 @@ attitude_controller:
     profile: step                     # the paper's Fig. 5F pitch steps
     step_times: [0.0, 11.0, 13.5, 18.25]
     step_pitch_deg: [-34.0, -6.0, -34.0, -15.0]
+    realtime:                         # airpulse_ros/realtime.py; airpulse sim/fly: on unless --no-realtime
+      enabled: true
+      priority: 44
+      cpus: ''                        # any CPU
+      lock_memory: true
+      gc: freeze                      # collected at a known point (a timer), never inside a callback
+      gc_period: 1.0
 
 star_cpg:
   ros__parameters:
@@ -97,6 +119,13 @@ star_cpg:
     park_angle_deg: 0.0
     servo_left:  {neutral_us: 1400.0, us_per_rad: 896.0, direction: 1,  min_us: 500.0, max_us: 2500.0}
     servo_right: {neutral_us: 1600.0, us_per_rad: 896.0, direction: -1, min_us: 500.0, max_us: 2500.0}
+    realtime:                         # airpulse_ros/realtime.py; airpulse sim/fly: on unless --no-realtime
+      enabled: true
+      priority: 45
+      cpus: ''                        # any CPU
+      lock_memory: true
+      gc: freeze                      # collected at a known point (a timer), never inside a callback
+      gc_period: 1.0
 
 recorder:
   ros__parameters:

@@ -71,6 +71,7 @@ from airpulse_estimator.heading import heading_from_euler
 from airpulse_msgs.msg import AttitudeEstimate, AttitudeSetpoint, ControllerStatus, LinkStatus, Modulation
 from airpulse_ros import COMMAND_QOS, STATE_QOS, ns_to_stamp, run_node, stamp_to_ns
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
+from airpulse_ros.realtime import declare_realtime
 
 DEG = math.pi / 180.0
 
@@ -278,6 +279,7 @@ class AttitudeControllerNode(Node):
         self.disarm_on_link_loss = declare_parameters(self, [Param(
             'disarm_on_link_loss', True, 'disarm when board/link reports the board lost (no heartbeat)',
             read_only=True)])['disarm_on_link_loss']
+        self.realtime = declare_realtime(self, priority=44)   # applied by run_node / the composed graph
         self.link_connected: bool | None = None
         self.create_subscription(LinkStatus, 'board/link', self._on_link, STATE_QOS)
         self.create_timer(min(self.p['estimate_timeout'] / 2.0, 0.05), self._on_timer)

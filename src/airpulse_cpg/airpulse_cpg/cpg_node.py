@@ -58,6 +58,7 @@ from airpulse_cpg.star import A_MAX_DEFAULT, StarCpg
 from airpulse_msgs.msg import CpgState, Modulation, ServoCommand
 from airpulse_ros import COMMAND_QOS, ns_to_stamp, run_node, stamp_to_ns
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
+from airpulse_ros.realtime import declare_realtime
 
 DEG = math.pi / 180.0
 MODES = ('slaved', 'timer')
@@ -134,6 +135,7 @@ class StarCpgNode(Node):
     def __init__(self, **kwargs):
         super().__init__('star_cpg', **kwargs)
         self.p = p = declare_parameters(self, parameter_table())
+        self.realtime = declare_realtime(self, priority=45)   # applied by run_node / the composed graph
         self.mode = p['mode']
         self.rate_hz = float(p['servo_rate_hz'])
         if p['filter_cutoff_hz'] >= self.rate_hz / 2.0:

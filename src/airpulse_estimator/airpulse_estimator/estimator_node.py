@@ -67,6 +67,7 @@ from airpulse_estimator.madgwick import AttitudeEstimator
 from airpulse_msgs.msg import AttitudeEstimate, CpgState
 from airpulse_ros import COMMAND_QOS, SENSOR_QOS, run_node
 from airpulse_ros.params import Param, declare_parameters
+from airpulse_ros.realtime import declare_realtime
 
 DEG = math.pi / 180.0
 
@@ -151,6 +152,7 @@ class EstimatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__('estimator', **kwargs)
         p = declare_parameters(self, PARAMETERS)
+        self.realtime = declare_realtime(self, priority=43)   # applied by run_node / the composed graph
         self.p = p
         self.core = AttitudeEstimator(
             gain=p['gain'], zeta=p['zeta'], use_mag=p['use_mag'], world_frame=p['world_frame'],

@@ -63,7 +63,9 @@ def run_node(node_factory, args=None, executor: str = 'events',
     raised while the node starts is printed as one line naming the parameter,
     its value and its allowed range, and the process exits with status 2; so is
     any of ``startup_errors`` raised while the node is built (e.g. a missing data
-    table: the message names the file and the problem). Returns the exit status.
+    table: the message names the file and the problem). A node with a ``realtime``
+    attribute (:class:`airpulse_ros.realtime.Realtime`) has it applied to the whole
+    process once built. Returns the exit status.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
@@ -85,6 +87,9 @@ def run_node(node_factory, args=None, executor: str = 'events',
             return 2
         ex = make_executor(executor)
         ex.add_node(node)
+        realtime = getattr(node, 'realtime', None)   # a flight node's section (airpulse_ros.realtime)
+        if realtime is not None:
+            realtime.apply_process()
         spin(ex, stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -70,6 +70,7 @@ from airpulse_bridge.link.transport import DEFAULT_BAUDRATE, Link, parse_port_ur
 from airpulse_msgs.msg import LinkStatus, PowerStatus, RcStatus, ServoCommand
 from airpulse_ros import COMMAND_QOS, SENSOR_QOS, STATE_QOS, run_node
 from airpulse_ros.params import Param, declare_parameters
+from airpulse_ros.realtime import declare_realtime
 from airpulse_ros.stamps import ns_to_stamp, stamp_to_ns
 
 HOST_FIRMWARE = 'airpulse-host'
@@ -131,6 +132,8 @@ class BoardBridge(Node):
     def __init__(self, **kwargs):
         super().__init__('board_bridge', **kwargs)
         self.p = declare_parameters(self, PARAMS)
+        # applied by run_node / the composed graph; the port reader sets its own, highest priority
+        self.realtime = declare_realtime(self, priority=46, reader_priority=48)
         self.add_post_set_parameters_callback(self._on_params)  # after the range checks passed
         self._closed = False    # no more publishing (context shut down or close() called)
         self._finished = False  # close() done
@@ -179,7 +182,8 @@ class BoardBridge(Node):
         self._make_timers()
 
         self.link = Link(self.p['port'], self._on_messages, self._on_open, self._on_close,
-                         default_baudrate=self.p['baudrate'], retry_period=self.p['retry_period'])
+                         default_baudrate=self.p['baudrate'], retry_period=self.p['retry_period'],
+                         thread_setup=self._reader_realtime)
         self._publish_status()  # latched: disconnected until the board's first heartbeat
         # Ctrl-C shuts the context down before close() runs: stop publishing from the link thread
         self.context.on_shutdown(self._on_context_shutdown)
@@ -225,6 +229,10 @@ class BoardBridge(Node):
         if not self._closed:
             self.get_logger().warning(f'port {self.p["port"]} closed: {reason}; retrying every '
                                       f'{self.p["retry_period"]} s')
+
+    def _reader_realtime(self) -> None:
+        rt = self.realtime
+        rt.apply_thread(rt.settings.reader_priority, label='the port reader thread')
 
     def _on_context_shutdown(self) -> None:
         self._closed = True  # close() still stops the thread and flushes the log

@@ -88,20 +88,23 @@ class Link:
     ``on_messages(pairs, arrival_ns)`` is called in the link thread with the
     ``(seq, message)`` pairs decoded from one read and the monotonic arrival
     time of that read. ``on_open()`` / ``on_close(reason)`` report the port
-    state. Callbacks must not block for long (they delay reading).
+    state. Callbacks must not block for long (they delay reading). ``thread_setup()`` runs
+    first in the reader thread (the bridge gives it its real-time priority there).
     """
 
     def __init__(self, url: str, on_messages: MessagesCallback | None = None,
                  on_open: Callable[[], None] | None = None,
                  on_close: Callable[[str], None] | None = None,
                  default_baudrate: int = DEFAULT_BAUDRATE, retry_period: float = 0.2,
-                 write_timeout: float = 0.1, read_chunk: int = 65536) -> None:
+                 write_timeout: float = 0.1, read_chunk: int = 65536,
+                 thread_setup: Callable[[], None] | None = None) -> None:
         self.spec = parse_port_url(url, default_baudrate)
         self.decoder = protocol.Decoder()
         self.encoder = protocol.Encoder()
         self._on_messages = on_messages
         self._on_open = on_open
         self._on_close = on_close
+        self._thread_setup = thread_setup
         self._retry_period = retry_period
         self._write_timeout = write_timeout
         self._read_chunk = read_chunk
@@ -226,6 +229,7 @@ class Link:
         self._notify(self._on_close, reason)
 
     def _run(self) -> None:
+        self._notify(self._thread_setup)
         while not self._stop.is_set():
             opened = self._open()
             if opened is None:

@@ -12,14 +12,28 @@ that arrived at the bridge in the armed window and never produced a SERVO_CMD
 (overtaken by a later frame). Frames the simulated board never sent (its clock
 holds while its process is not scheduled) are not loss; they are counted apart.
 
-Targets (issue 10): composed p99 <= 2 ms at 1 kHz with no loss; one process per
-node p99 <= 10 ms at 100 Hz.
+Every case runs twice: with the flight nodes' real-time scheduling (their ``realtime``
+sections: SCHED_FIFO, locked memory, frozen GC; airpulse_ros/realtime.py) and without
+(``--no-realtime``). The floor rows are a bare Python loop's wake-up lateness from a
+1 ms sleep, under normal scheduling and under SCHED_FIFO. The second table is the
+CPU each node process spends per IMU frame in the armed window (all its threads:
+callbacks, rclpy and the middleware; ``/proc/PID/task/*/schedstat``), the composed
+model's host process as a whole. ``--json FILE`` writes the latency table, one
+object per row.
+
+Targets (README "Latency"): per process p99 <= 3 ms at 100 Hz with no loss and at
+1 kHz with loss <= 0.1 %; composed p99 <= 2 ms with no loss at both rates; each
+within 4x the floor row of the same run.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -32,20 +46,108 @@ CASES = [  # (process model, imu rate, cpg mode)
     ('process', 100, 'timer'),
     ('composed', 1000, 'timer'),
 ]
+TARGETS = {  # (model, rate) of the slaved cases -> (p99 ms, loss %)
+    ('process', 100): (3.0, 0.0), ('composed', 100): (2.0, 0.0),
+    ('process', 1000): (3.0, 0.1), ('composed', 1000): (2.0, 0.0),
+}
+FLOOR_PRIORITY = 48   # the bridge reader's default: the floor of the highest thread of the chain
+NODE_COLUMNS = ('sim_board', 'board_bridge', 'estimator', 'attitude_controller', 'star_cpg')
 
 
-def measure(composed: bool, imu_rate: int, cpg_mode: str, duration: float, work: Path) -> dict:
+class CpuSampler:
+    """CPU time [ns] of the run's node processes (or of this process), sampled every ``period``:
+    the sum of ``/proc/PID/task/*/schedstat`` over every thread, keyed by node name."""
+
+    def __init__(self, marker: str, composed: bool, period: float = 0.2):
+        self.marker = marker          # a path every node process of the run has on its command line
+        self.composed = composed
+        self.period = period
+        self.samples: list[tuple[int, dict[str, int]]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='cpu sampler', daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+    @staticmethod
+    def _cpu_ns(pid: int) -> int:
+        total = 0
+        try:
+            for tid in os.listdir(f'/proc/{pid}/task'):
+                try:
+                    with open(f'/proc/{pid}/task/{tid}/schedstat') as f:
+                        total += int(f.read().split()[0])
+                except (OSError, ValueError, IndexError):
+                    pass
+        except OSError:
+            pass
+        return total
+
+    def _processes(self) -> dict[str, int]:
+        found = {}
+        for entry in os.listdir('/proc'):
+            if not entry.isdigit():
+                continue
+            try:
+                with open(f'/proc/{entry}/cmdline', 'rb') as f:
+                    argv = f.read().decode(errors='replace').split('\0')
+            except OSError:
+                continue
+            if not any(self.marker in a for a in argv):
+                continue
+            names = [Path(a).name for a in argv[:3]]
+            for name in NODE_COLUMNS:
+                if name in names:
+                    found[name] = int(entry)
+        return found
+
+    def _run(self) -> None:
+        pids: dict[str, int] = {}
+        while not self._stop.is_set():
+            if self.composed:
+                pids = {'composed host': os.getpid()} | {k: v for k, v in self._processes().items()
+                                                          if k == 'sim_board'}
+            elif len(pids) < len(NODE_COLUMNS):
+                pids = self._processes()
+            self.samples.append((time.monotonic_ns(), {k: self._cpu_ns(v) for k, v in pids.items()}))
+            self._stop.wait(self.period)
+
+    def per_frame_ms(self, arrivals: np.ndarray, settle_ns: int = 1_000_000_000) -> dict[str, float]:
+        """CPU ms per IMU frame of each process between two samples inside the armed window."""
+        t0, t1 = arrivals.min() + settle_ns, arrivals.max()
+        inside = [(t, cpu) for t, cpu in self.samples if t0 <= t <= t1]
+        if len(inside) < 2:
+            return {}
+        (ta, a), (tb, b) = inside[0], inside[-1]
+        frames = int(((arrivals >= ta) & (arrivals <= tb)).sum())
+        if frames == 0:
+            return {}
+        return {k: (b[k] - a[k]) / 1e6 / frames for k in b if k in a and b[k] >= a[k] > 0}
+
+
+def measure(composed: bool, imu_rate: int, cpg_mode: str, realtime: bool, duration: float,
+            work: Path) -> dict:
     from airpulse_bringup.flight.director import fly_graph
 
-    log = work / f'latency-{"composed" if composed else "process"}-{imu_rate}-{cpg_mode}.csv'
+    model = 'composed' if composed else 'process'
+    stem = f'latency-{model}-{imu_rate}-{cpg_mode}-{"rt" if realtime else "normal"}'
+    log = work / f'{stem}.csv'
+    bag = work / f'bag-{stem}'
     args = argparse.Namespace(
-        duration=duration, channel='offset', profile=None, bag=work / f'bag-{log.stem}',
+        duration=duration, channel='offset', profile=None, bag=bag,
         no_record=True, no_report=True, report_dir=None, composed=composed, domain_id=None,
+        no_realtime=not realtime,
         params_file=[], set=['sim_board.lockstep=false',  # a free-running board, as the real one
                              f'sim_board.imu_rate_hz={imu_rate}', f'board_bridge.latency_log={log}',
                              f'star_cpg.mode={cpg_mode}', f'star_cpg.servo_rate_hz={imu_rate}',
                              f'estimator.constant_dt={1.0 / imu_rate}'])
-    code = fly_graph(args, simulated=True, port=None)
+    with CpuSampler(f'{bag}.logs', composed) as sampler:
+        code = fly_graph(args, simulated=True, port=None)
     if code != 0 or not log.is_file():
         return {'error': f'flight exited {code}'}
     data = np.loadtxt(log, delimiter=',', ndmin=2)
@@ -65,57 +167,145 @@ def measure(composed: bool, imu_rate: int, cpg_mode: str, duration: float, work:
         'loss': len(lost) / (len(lost) + len(matched)),
         # frames the board never sent: the simulated board's clock held while it was not scheduled
         'gaps': int(np.clip(np.round(np.diff(sent_stamps) * imu_rate / 1e9) - 1, 0, None).sum()),
+        'cpu': sampler.per_frame_ms(np.r_[arrival, lost[:, 1]]),
+        'realtime': _realtime_in_force(bag) if realtime else False,
     }
 
 
-def machine_baseline(seconds: float = 5.0, period: float = 1e-3) -> dict:
-    """The floor under every row: how late a bare Python loop wakes from a 1 ms sleep
-    (no ROS, no DDS, nothing else running). Scheduling stalls of the machine show here."""
-    import time
+def _realtime_in_force(bag: Path) -> bool | None:
+    """Whether the nodes said SCHED_FIFO is in force (per-process logs); None when unknown
+    (the composed model logs to this process)."""
+    logs = list(Path(f'{bag}.logs').glob('*.log'))
+    text = ''.join(p.read_text(errors='replace') for p in logs)
+    if 'running with normal scheduling' in text:
+        return False
+    return True if 'realtime: SCHED_FIFO' in text else None
 
-    late = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        t = time.monotonic()
-        time.sleep(period)
-        late.append(time.monotonic() - t - period)
-    ms = np.array(late) * 1e3
-    return {'n': len(ms), 'p50': float(np.percentile(ms, 50)), 'p99': float(np.percentile(ms, 99)),
-            'max': float(ms.max())}
+
+def machine_baseline(seconds: float = 5.0, period: float = 1e-3, priority: int | None = None) -> dict:
+    """The floor under every row: how late a bare Python loop wakes from a 1 ms sleep (no ROS,
+    no DDS); with ``priority``, in a thread of its own under SCHED_FIFO at that priority.
+    Scheduling stalls of the machine show here."""
+    result: dict = {}
+
+    def loop():
+        if priority is not None:
+            from airpulse_ros.realtime import set_fifo
+
+            try:
+                set_fifo(0, priority)
+            except OSError as exc:
+                result['error'] = f'SCHED_FIFO not permitted ({exc.strerror})'
+                return
+        late = []
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            t = time.monotonic()
+            time.sleep(period)
+            late.append(time.monotonic() - t - period)
+        ms = np.array(late) * 1e3
+        result.update(n=len(ms), p50=float(np.percentile(ms, 50)), p99=float(np.percentile(ms, 99)),
+                      max=float(ms.max()))
+
+    thread = threading.Thread(target=loop, name='floor')
+    thread.start()
+    thread.join()
+    return result
+
+
+def rows_json(results, floors) -> list[dict]:
+    rows = []
+    for realtime, f in floors:
+        rows.append({'model': 'floor: bare 1 ms sleep', 'imu_rate_hz': 1000, 'realtime': realtime,
+                     'p50_ms': f.get('p50'), 'p99_ms': f.get('p99'), 'max_ms': f.get('max'),
+                     'loss_pct': None, **({'error': f['error']} if 'error' in f else {})})
+    for model, rate, mode, realtime, r in results:
+        row = {'model': model, 'imu_rate_hz': rate, 'cpg_mode': mode, 'realtime': realtime}
+        if 'error' in r:
+            row.update(p50_ms=None, p99_ms=None, max_ms=None, loss_pct=None, error=r['error'])
+        else:
+            row.update(p50_ms=r['p50'], p99_ms=r['p99'], max_ms=r['max'], loss_pct=100 * r['loss'],
+                       frames=r['n'], not_sent=r['gaps'], realtime_in_force=r['realtime'],
+                       cpu_ms_per_frame=r['cpu'])
+        rows.append(row)
+    return rows
 
 
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog='airpulse bench latency', description=__doc__.splitlines()[0])
     p.add_argument('--duration', type=float, default=8.0, help='armed seconds per case (8)')
     p.add_argument('--cases', default='all', help='comma-separated case indices (default all)')
+    p.add_argument('--realtime', choices=('both', 'on', 'off'), default='both',
+                   help='run each case with and without real-time scheduling (both)')
+    p.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the table as JSON')
     args = p.parse_args(argv)
     cases = CASES if args.cases == 'all' else [CASES[int(i)] for i in args.cases.split(',')]
+    modes = {'both': (False, True), 'on': (True,), 'off': (False,)}[args.realtime]
     from rich.console import Console
     from rich.table import Table
 
-    baseline = machine_baseline()
+    load = os.getloadavg()
+    floors = [(False, machine_baseline()), (True, machine_baseline(priority=FLOOR_PRIORITY))]
     results = []
     with tempfile.TemporaryDirectory(prefix='airpulse-latency-') as tmp:
         for model, rate, mode in cases:
-            r = measure(model == 'composed', rate, mode, args.duration, Path(tmp))
-            results.append((model, rate, mode, r))
-    table = Table(title='IMU arrival -> SERVO_CMD sent, at board_bridge')
-    for col in ('process model', 'IMU rate', 'CPG mode', 'frames', 'p50 ms', 'p99 ms', 'max ms', 'loss',
-                'not sent', 'target'):
+            for realtime in modes:
+                r = measure(model == 'composed', rate, mode, realtime, args.duration, Path(tmp))
+                results.append((model, rate, mode, realtime, r))
+    floors.append((True, machine_baseline(priority=FLOOR_PRIORITY)))   # after: the load may have moved
+    floors.append((False, machine_baseline()))
+    floor_p99 = {}
+    for realtime, f in floors:
+        if 'p99' in f:
+            floor_p99[realtime] = max(floor_p99.get(realtime, 0.0), f['p99'])
+
+    table = Table(title=f'IMU arrival -> SERVO_CMD sent, at board_bridge (load average {load[0]:.2f} '
+                        f'{load[1]:.2f} {load[2]:.2f} at the start)')
+    for col in ('process model', 'IMU rate', 'CPG mode', 'scheduling', 'frames', 'p50 ms', 'p99 ms',
+                'max ms', 'loss', 'not sent', 'p99 / floor', 'target'):
         table.add_column(col)
-    for model, rate, mode, r in results:
-        target = ''
-        if mode == 'slaved' and model == 'composed' and rate == 1000:
-            target = 'p99 <= 2 ms, no loss'
-        elif mode == 'slaved' and model == 'process' and rate == 100:
-            target = 'p99 <= 10 ms'
-        if 'error' in r:
-            table.add_row(model, f'{rate} Hz', mode, '-', '-', '-', '-', '-', '-', r['error'])
+    for realtime, f in floors:
+        sched = f'SCHED_FIFO {FLOOR_PRIORITY}' if realtime else 'normal'
+        if 'error' in f:
+            table.add_row('floor', '1 ms sleep', '-', sched, '-', '-', '-', '-', '-', '-', '-', f['error'])
         else:
-            table.add_row(model, f'{rate} Hz', mode, str(r['n']), f'{r["p50"]:.2f}', f'{r["p99"]:.2f}',
-                          f'{r["max"]:.2f}', f'{100 * r["loss"]:.2f} %', str(r['gaps']), target)
-    table.add_row('baseline', '1 ms sleep', '-', str(baseline['n']), f'{baseline["p50"]:.2f}',
-                  f'{baseline["p99"]:.2f}', f'{baseline["max"]:.2f}', '-', '-',
-                  'wake-up lateness of a bare Python loop: the floor')
-    Console(width=150).print(table)
+            table.add_row('floor', '1 ms sleep', '-', sched, str(f['n']), f'{f["p50"]:.2f}',
+                          f'{f["p99"]:.2f}', f'{f["max"]:.2f}', '-', '-', '1',
+                          'wake-up lateness of a bare Python loop')
+    for model, rate, mode, realtime, r in results:
+        sched = 'realtime' if realtime else 'normal'
+        if realtime and r.get('realtime') is False:
+            sched = 'realtime refused'
+        target = ''
+        if mode == 'slaved' and (model, rate) in TARGETS:
+            p99_max, loss_max = TARGETS[model, rate]
+            target = f'p99 <= {p99_max:g} ms, loss <= {loss_max:g} %'
+            if 'error' not in r:
+                ok = r['p99'] <= p99_max and 100 * r['loss'] <= loss_max
+                target += ': met' if ok else ': missed'
+        if 'error' in r:
+            table.add_row(model, f'{rate} Hz', mode, sched, '-', '-', '-', '-', '-', '-', '-', r['error'])
+            continue
+        floor = floor_p99.get(realtime)
+        ratio = f'{r["p99"] / floor:.1f}' if floor else '-'
+        table.add_row(model, f'{rate} Hz', mode, sched, str(r['n']), f'{r["p50"]:.2f}', f'{r["p99"]:.2f}',
+                      f'{r["max"]:.2f}', f'{100 * r["loss"]:.2f} %', str(r['gaps']), ratio, target)
+    console = Console(width=170)
+    console.print(table)
+
+    cpu = Table(title='CPU per IMU frame [ms] of each process in the armed window (all threads: '
+                      'callbacks, rclpy, middleware)')
+    columns = ['process model', 'IMU rate', 'CPG mode', 'scheduling', *NODE_COLUMNS, 'composed host']
+    for col in columns:
+        cpu.add_column(col)
+    for model, rate, mode, realtime, r in results:
+        if 'error' in r:
+            continue
+        c = r['cpu']
+        cpu.add_row(model, f'{rate} Hz', mode, 'realtime' if realtime else 'normal',
+                    *(f'{c[k]:.3f}' if k in c else '-' for k in (*NODE_COLUMNS, 'composed host')))
+    console.print(cpu)
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows_json(results, floors), indent=1) + '\n')
+        print(f'table written to {args.json}')
     return 0

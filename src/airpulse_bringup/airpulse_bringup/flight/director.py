@@ -244,6 +244,10 @@ class Progress:
             self.live.stop()
 
 
+# the flight nodes with a ``realtime`` section (airpulse_ros.realtime)
+REALTIME_NODES = ('board_bridge', 'estimator', 'attitude_controller', 'star_cpg')
+
+
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument('--duration', type=float, default=20.0, help='flight time after arming [s] (20)')
     p.add_argument('--channel', choices=('offset', 'star'), default='offset',
@@ -256,6 +260,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument('--report-dir', type=Path, default=None, help='report directory (default <bag>/report)')
     p.add_argument('--composed', action='store_true',
                    help='all nodes in one process on the EventsExecutor (default: one process per node)')
+    p.add_argument('--no-realtime', action='store_true',
+                   help='normal scheduling for the flight nodes (default: SCHED_FIFO, locked memory, '
+                        'frozen GC where permitted; README "Real-time scheduling")')
     p.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: a random free one)')
     p.add_argument('--params-file', type=Path, action='append', default=[],
                    help='extra params file(s), applied after the defaults')
@@ -320,6 +327,8 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
     if args.profile:
         overrides['attitude_controller']['profile'] = args.profile
     overrides['recorder']['bag'] = str(bag)
+    for node in REALTIME_NODES:
+        overrides[node]['realtime.enabled'] = not getattr(args, 'no_realtime', False)
     for node, params in _parse_sets(args.set).items():
         overrides[node].update(params)
     params_files = [config_file('sim' if simulated else 'esp32'), *args.params_file,

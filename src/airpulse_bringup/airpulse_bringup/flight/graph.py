@@ -253,8 +253,11 @@ class ComposedGraph:
         # rclpy 9.1.2's EventsExecutor.spin() never fires timers when it runs on a
         # thread other than the main one; a spin_once loop does, at the same latency.
         self._stop = threading.Event()
+        realtime = self._realtime()
 
         def _spin(executor):
+            if executor is self.executor and realtime is not None:
+                realtime.apply_thread(process_wide=True, label='the flight executor thread')
             try:
                 while not self._stop.is_set() and self.context.ok():
                     executor.spin_once(timeout_sec=0.1)
@@ -266,6 +269,18 @@ class ComposedGraph:
             thread = threading.Thread(target=_spin, args=(executor,), name=name, daemon=True)
             thread.start()
             self._threads.append(thread)
+
+    def _realtime(self):
+        """The flight nodes' ``realtime`` sections, merged for the one executor thread they share
+        (airpulse_ros.realtime.composed_settings); None when none is enabled."""
+        from airpulse_ros.realtime import Realtime, composed_settings
+
+        flight = [n for n in self.nodes.values() if getattr(n, 'realtime', None) is not None]
+        settings = composed_settings(n.realtime.settings for n in flight)
+        if settings is None:
+            return None
+        logger = flight[0].get_logger()
+        return Realtime(settings, logger.info, logger.warning)
 
     def dead(self) -> list[str]:
         return [t.name for t in self._threads if not t.is_alive()] if self.error is not None else []
