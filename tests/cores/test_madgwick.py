@@ -326,3 +326,19 @@ def test_baro_altitude_above_start_up_level():
     assert baro.update(100_000.0 - 100.0) == pytest.approx(8.4, abs=0.1)   # ~8.4 m per hPa here
     assert baro.update(math.nan) is None and baro.update(-5.0) is None and baro.rejected == 2
     assert pressure_altitude(101_325.0 * 0.5, 101_325.0) == pytest.approx(5_470.0, rel=0.02)
+
+
+def test_stamp_ahead_of_receipt_is_dropped_and_leaves_the_time_base():
+    from airpulse_estimator.madgwick import AttitudeEstimator
+
+    est = AttitudeEstimator(max_stamp_lead=0.05)
+    g = (0.0, 0.0, 9.80665)
+    assert est.update(100.00, (0.0, 0.0, 0.0), g, now=100.001)
+    assert not est.update(100.21, (5.0, 0.0, 0.0), g, now=100.011)   # 200 ms ahead of receipt
+    assert est.counters['stamp_ahead'] == 1
+    assert est.update(100.01, (0.0, 0.0, 0.0), g, now=100.012)        # the real one still in order
+    assert est.update(100.06, (0.0, 0.0, 0.0), g, now=100.02)         # 40 ms lead: tolerated
+    assert est.counters['non_monotonic'] == 0 and est.counters['time_gaps'] == 0
+    assert est.update(100.07, (0.0, 0.0, 0.0), g)                     # no receipt time: no check
+    with pytest.raises(ValueError, match='max_stamp_lead'):
+        AttitudeEstimator(max_stamp_lead=0.0)

@@ -12,7 +12,7 @@ from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 from airpulse_estimator.estimator_node import EstimatorNode
 from airpulse_estimator.madgwick import euler_to_quat, quat_rotate, quat_to_euler
 from airpulse_msgs.msg import AttitudeEstimate, CpgState
-from airpulse_ros import COMMAND_QOS, SENSOR_QOS, ns_to_stamp
+from airpulse_ros import COMMAND_QOS, SENSOR_QOS, ns_to_stamp, stamp_to_ns
 
 RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 RECORD_SENSOR_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -166,6 +166,25 @@ def test_bad_inputs_through_the_node(harness):
     assert all(finite_imu(m) for m in h.imu)
     assert any(d.status[0].level == d.status[0].WARN for d in h.diag)
     assert status is not None
+
+
+def test_imu_stamped_ahead_of_its_receipt_cannot_take_the_estimator_over(harness):
+    """A foreign imu/data_raw stamped 200 ms ahead, interleaved with the real samples (stamped as
+    the bridge does: at or before their receipt on the node clock): every spoofed sample is dropped
+    and counted (stamp_ahead), every real one still produces an estimate (none looks out of order)."""
+    h = harness()
+    clock = h.node.get_clock()
+    n_real = 30
+    real_stamps = []
+    for _ in range(n_real):
+        t = clock.now().nanoseconds - 2_000_000   # sampled 2 ms before it is sent
+        real_stamps.append(t)
+        h.send(h.imu_msg(t))
+        spoof = h.imu_msg(clock.now().nanoseconds + 200_000_000, gyro=(5.0, 0.0, 0.0))
+        h.send(spoof, expect_output=False)
+    h.diagnostics(stamp_ahead=n_real, non_monotonic=0, published=n_real, samples=2 * n_real)
+    assert [stamp_to_ns(a.header.stamp) for a in h.att] == real_stamps
+    assert all(abs(a.roll_rate) < 1.0 for a in h.att)   # the spoofed 5 rad/s roll never got in
 
 
 def test_rls_regressor_phase_from_the_cpg_when_fresh_and_armed(harness):

@@ -39,12 +39,16 @@ Topics
 - out ``diagnostics`` (diagnostic_msgs/DiagnosticArray, every
   ``diagnostics_period``): the input-policy counters of the core (samples,
   published, accel_rejected, gyro_rejected, gyro_saturated, mag_rejected,
-  stamp_rejected, non_monotonic, time_gaps, time_resets, nonfinite_outputs)
+  stamp_rejected, stamp_ahead, non_monotonic, time_gaps, time_resets,
+  nonfinite_outputs)
   plus cpg_phase_used, baro_rejected, dropped_nonfinite_msgs; level WARN when
   a sample was dropped or rejected during the last period.
 
 Bad input (see the core's docstring for the policy): a non-finite stamp or
-gyro drops the sample; a non-finite or zero accelerometer makes it gyro-only
+gyro drops the sample, so does a stamp ahead of its receipt on the node clock
+by more than ``max_stamp_lead`` (``stamp_ahead``: no sample arrives before it
+was taken; a foreign ``imu/data_raw`` stamped ahead would otherwise take the
+filter over, the real samples all looking out of order); a non-finite or zero accelerometer makes it gyro-only
 (``accel_rejected`` in the message); non-monotonic stamps are dropped, gaps
 longer than ``max_dt`` integrate over ``max_dt``, jumps beyond
 ``time_jump_reset`` reset the filter; saturated gyro samples are flagged
@@ -112,6 +116,9 @@ PARAMETERS = [
           low=0.001, high=1.0, read_only=True),
     Param('time_jump_reset', 1.0, 'a stamp jump [s] (forward or back) beyond this resets the filter',
           low=0.01, high=3600.0, read_only=True),
+    Param('max_stamp_lead', 0.05, 'an imu/data_raw stamped later than its receipt on the node clock by '
+          'more than this [s] is dropped (stamp_ahead): forged or mis-stamped', low=0.001, high=10.0,
+          read_only=True),
     Param('mag_timeout', 0.1, 'a magnetometer sample older than this [s] is not used', low=0.001,
           high=10.0),
     # RLS (paper Methods)
@@ -159,7 +166,8 @@ class EstimatorNode(Node):
             constant_dt=p['constant_dt'], sensor_to_body_rpy_deg=tuple(p['sensor_to_body_rpy_deg']),
             mag_bias=(p['mag_bias_x'], p['mag_bias_y'], p['mag_bias_z']),
             gyro_saturation=p['gyro_saturation_deg_s'] * DEG, max_dt=p['max_dt'],
-            time_jump_reset=p['time_jump_reset'], rls_pitch=p['rls_pitch'], rls_roll=p['rls_roll'],
+            time_jump_reset=p['time_jump_reset'], max_stamp_lead=p['max_stamp_lead'],
+            rls_pitch=p['rls_pitch'], rls_roll=p['rls_roll'],
             rls_frequency_hz=p['rls_frequency_hz'], rls_forgetting=p['rls_forgetting'],
             rls_p0=p['rls_p0'], rls_p_max=p['rls_p_max'])
         self.baro = BaroAltitude(p['baro_reference_samples'])
@@ -257,7 +265,8 @@ class EstimatorNode(Node):
                 and time.monotonic() - self._mag_rx <= self.p['mag_timeout']:
             mag = self._mag
         core = self.core
-        if not core.update(t, gyro, accel, mag, self._phase(t)):
+        now = self.get_clock().now().nanoseconds * 1e-9
+        if not core.update(t, gyro, accel, mag, self._phase(t), now):
             return
         frame = self._body_frame or msg.header.frame_id
         qw, qx, qy, qz = core.q
@@ -335,8 +344,8 @@ class EstimatorNode(Node):
     def publish_diagnostics(self) -> None:
         c = self.counters()
         last = self._last_report
-        watched = ('accel_rejected', 'gyro_rejected', 'stamp_rejected', 'non_monotonic', 'time_gaps',
-                   'time_resets', 'nonfinite_outputs', 'gyro_saturated', 'mag_rejected')
+        watched = ('accel_rejected', 'gyro_rejected', 'stamp_rejected', 'stamp_ahead', 'non_monotonic',
+                   'time_gaps', 'time_resets', 'nonfinite_outputs', 'gyro_saturated', 'mag_rejected')
         new = {k: c[k] - last.get(k, 0) for k in watched if c[k] != last.get(k, 0)}
         self._last_report = dict(c)
         status = DiagnosticStatus()

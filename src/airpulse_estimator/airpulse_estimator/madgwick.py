@@ -384,10 +384,10 @@ class Madgwick:
 # ---------------------------------------------------------------------------------------------
 
 COUNTER_NAMES = ('samples', 'published', 'accel_rejected', 'gyro_rejected', 'gyro_saturated',
-                 'mag_rejected', 'stamp_rejected', 'non_monotonic', 'time_gaps', 'time_resets',
-                 'nonfinite_outputs')
+                 'mag_rejected', 'stamp_rejected', 'stamp_ahead', 'non_monotonic', 'time_gaps',
+                 'time_resets', 'nonfinite_outputs')
 # counters of samples that produce no estimate (samples = published + these)
-_DROPPING = ('stamp_rejected', 'gyro_rejected', 'non_monotonic', 'nonfinite_outputs')
+_DROPPING = ('stamp_rejected', 'stamp_ahead', 'gyro_rejected', 'non_monotonic', 'nonfinite_outputs')
 
 
 class AttitudeEstimator:
@@ -410,6 +410,12 @@ class AttitudeEstimator:
       magnetometer; the 6-axis update is used for that sample.
     * ``gyro_saturated``: any gyro axis at or beyond ``gyro_saturation``
       (rad/s, the sensor's range); the sample is used and flagged.
+    * ``stamp_ahead``: given the receipt time ``now``, a stamp later than
+      ``now + max_stamp_lead``: a sample cannot be received before it was
+      taken, so it is forged or mis-stamped (e.g. a foreign ``imu/data_raw``
+      stamped 200 ms ahead, which would otherwise make every real sample
+      after it look out of order); the sample is dropped and the time base
+      is left alone.
     * ``non_monotonic``: a stamp not after the previous one (duplicate or
       out of order); the sample is dropped, unless it goes back by more than
       ``time_jump_reset`` (then ``time_resets``).
@@ -435,7 +441,8 @@ class AttitudeEstimator:
                  world_frame: str = 'enu', constant_dt: float = 0.0,
                  sensor_to_body_rpy_deg=(0.0, 0.0, 0.0), mag_bias=(0.0, 0.0, 0.0),
                  gyro_saturation: float = math.radians(1990.0), max_dt: float = 0.1,
-                 time_jump_reset: float = 1.0, rls_pitch: bool = True, rls_roll: bool = True,
+                 time_jump_reset: float = 1.0, max_stamp_lead: float = 0.05, rls_pitch: bool = True,
+                 rls_roll: bool = True,
                  rls_frequency_hz: float = 3.25, rls_forgetting: float = 0.97, rls_p0: float = 100.0,
                  rls_p_max: float = 1.0e4):
         if not (math.isfinite(constant_dt) and constant_dt >= 0.0):
@@ -445,6 +452,8 @@ class AttitudeEstimator:
         if not (time_jump_reset > max_dt):
             raise ValueError(f'AttitudeEstimator: time_jump_reset ({time_jump_reset!r}) must exceed '
                              f'max_dt ({max_dt!r})')
+        if not (max_stamp_lead > 0.0):
+            raise ValueError(f'AttitudeEstimator: max_stamp_lead must be > 0, got {max_stamp_lead!r}')
         if not (gyro_saturation > 0.0):
             raise ValueError(f'AttitudeEstimator: gyro_saturation must be > 0, got {gyro_saturation!r}')
         self.filter = Madgwick(gain=gain, zeta=zeta, world_frame=world_frame)
@@ -455,6 +464,7 @@ class AttitudeEstimator:
         self.gyro_saturation = float(gyro_saturation)
         self.max_dt = float(max_dt)
         self.time_jump_reset = float(time_jump_reset)
+        self.max_stamp_lead = float(max_stamp_lead)
         self.rls_pitch = bool(rls_pitch)
         self.rls_roll = bool(rls_roll)
         self.rls = HarmonicRLS(rls_frequency_hz, rls_forgetting, p0=rls_p0, p_max=rls_p_max)
@@ -492,18 +502,24 @@ class AttitudeEstimator:
         self.rls.reset()
         self._t_last = None
 
-    def update(self, t: float, gyro, accel, mag=None, phase: float | None = None) -> bool:
+    def update(self, t: float, gyro, accel, mag=None, phase: float | None = None,
+               now: float | None = None) -> bool:
         """Process one IMU sample at time ``t`` (s); True if a new estimate is available.
 
         ``gyro`` rad/s and ``accel`` (any unit; m/s^2 from the bridge) in the
         SENSOR frame; ``mag`` (any unit, sensor frame) used when ``use_mag``;
         ``phase`` the RLS regressor phase (rad) from the CPG, or None for the
-        fixed-frequency regressor. Written for speed (it runs per IMU sample):
+        fixed-frequency regressor; ``now`` (s, the clock of ``t``) the time the
+        sample was received, if known: a stamp more than ``max_stamp_lead``
+        after it is dropped (``stamp_ahead``). Written for speed (it runs per IMU sample):
         finiteness is tested as ``x - x == 0`` (false for NaN and +-inf).
         """
         gx, gy, gz = gyro
         if not (t - t == 0.0 and gx - gx == 0.0 and gy - gy == 0.0 and gz - gz == 0.0):
             self._count('stamp_rejected' if t - t != 0.0 else 'gyro_rejected')
+            return False
+        if now is not None and t - now > self.max_stamp_lead:
+            self._count('stamp_ahead')
             return False
         t_last = self._t_last
         if t_last is None:
