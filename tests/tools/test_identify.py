@@ -209,3 +209,88 @@ def test_command_input_star_channel_is_dimensionless(tmp_path):
     assert data.input_name == 'control/modulation.a_s' and data.units_in == '-'
     assert np.allclose(data.v, a) and np.allclose(data.y, y, atol=1e-9)
     assert any('STAR' in n for n in data.notes)
+
+
+# -- model selection the paper would accept ---------------------------------------------------
+
+def _candidate(poles, bic):
+    den = np.real(np.poly(poles))
+    model = oe.OEModel(num=np.array([den[-1]]), den=den, delay=0, dt=DT, v0=0.0, y0=0.0,
+                       x0=np.zeros(len(poles)))
+    return oe.Candidate(model=model, fit_pct=80.0, rmse=1.0, bic=bic, cost=1.0, n_params=4, success=True)
+
+
+def test_stable_candidates_rank_first_best_unstable_apart():
+    """The paper's Table holds only stable models: a stable candidate is chosen over an unstable
+    one of lower BIC; the best unstable one is reported apart."""
+    unstable_best = _candidate([0.05 + 2.7j, 0.05 - 2.7j], -500.0)
+    unstable = _candidate([0.2, -1.0], -400.0)
+    stable_a = _candidate([-0.8, -0.02 + 2.7j, -0.02 - 2.7j], -300.0)
+    stable_b = _candidate([-1.0, -2.0], -350.0)
+    ranked = ident.rank_candidates([unstable, stable_a, unstable_best, stable_b])
+    res = ident.Identification(candidates=ranked)
+    assert [c.bic for c in res.candidates] == [-350.0, -300.0, -500.0, -400.0]
+    assert res.best is stable_b and res.best.model.stable
+    assert res.best_unstable is unstable_best
+    only_unstable = ident.Identification(candidates=ident.rank_candidates([unstable, unstable_best]))
+    assert only_unstable.best is unstable_best
+    assert ident.Identification(candidates=[stable_a]).best_unstable is None
+
+
+# the paper's STAR yaw closed loop (Table closed_loop_identification): 3 poles / 1 zero
+YAW_STAR_POLES = np.array([-0.7071, -0.3423 + 1.723j, -0.3423 - 1.723j])
+YAW_STAR_ZERO = -2.081
+
+
+def _yaw_star_model():
+    den = np.real(np.poly(YAW_STAR_POLES))
+    num = np.array([1.0, -YAW_STAR_ZERO]) * den[-1] / -YAW_STAR_ZERO     # unit static gain
+    return num, den
+
+
+def test_default_orders_include_3_1_and_recover_a_known_3_1_loop():
+    assert (3, 1) in ident.DEFAULT_ORDERS
+    num, den = _yaw_star_model()
+    rng = np.random.default_rng(5)
+    v = np.repeat(rng.uniform(-60.0, 60.0, size=12), 250)                 # 30 s of heading steps
+    y = oe.simulate_oe(num, den, v, DT, delay=5, v0=0.0, y0=0.0) + rng.normal(scale=0.5, size=len(v))
+    res = ident.identify(v, y, DT, max_delay=10, delays_per_order=1)
+    assert res.best.model.n == 3 and res.best.model.stable and res.best.fit_pct > 90.0
+    c31 = next(c for c in res.candidates if (c.model.n, c.model.m) == (3, 1))
+    for model in (res.best.model, c31.model):
+        for p in YAW_STAR_POLES:
+            assert np.min(np.abs(model.poles - p)) / abs(p) < 0.05, (p, model.poles)
+    assert c31.model.zeros[0] == pytest.approx(YAW_STAR_ZERO, rel=0.1)
+
+
+def test_yaw_crossing_180_is_unwrapped_before_fitting(tmp_path, capsys):
+    """A turn across +-180 deg (the bag holds wrapped radians): the data come out continuous, on
+    the reference's turn, and the fit recovers the loop with offsets near the flown headings."""
+    num, den = _yaw_star_model()
+    rng = np.random.default_rng(6)
+    v = 180.0 + np.repeat(rng.uniform(-50.0, 50.0, size=10), 250)         # headings 130..230 deg
+    y = oe.simulate_oe(num, den, v, DT, delay=5, v0=v[0], y0=v[0]) + rng.normal(scale=0.3, size=len(v))
+    wrap = lambda deg: float(np.angle(np.exp(1j * np.radians(deg))))     # noqa: E731
+    t0 = 1_760_000_000_000_000_000
+    ts = [t0 + k * 10_000_000 for k in range(len(v))]
+    sp = [(t, {'header': {'stamp': stamp(t)}, 'pitch': -0.3, 'yaw': wrap(x), 'track_yaw': True})
+          for t, x in zip(ts, v, strict=True)]
+    att = [(t + 1000, {'header': {'stamp': stamp(t)}, 'yaw': wrap(x), 'pitch': -0.6, 'roll': 0.0})
+           for t, x in zip(ts, y, strict=True)]
+    bag = write_test_bag(tmp_path / 'turn', {
+        'attitude/setpoint': ('airpulse_msgs/msg/AttitudeSetpoint', sp),
+        'attitude': ('airpulse_msgs/msg/AttitudeEstimate', att)})
+    data = ident.load_io(bag, 'yaw', 'reference')
+    assert np.max(np.abs(np.diff(data.y))) < 10.0 and np.max(np.abs(np.diff(data.v))) <= 100.0
+    assert data.v[0] == pytest.approx(v[0] if v[0] <= 180.0 else v[0] - 360.0, abs=1e-6)
+    assert np.sqrt(np.mean((data.y - data.v) ** 2)) < 30.0              # output on the reference's turn
+    out = tmp_path / 'yaw.json'
+    assert ident.main([str(bag), '--axis', 'yaw', '--orders', '3/1', '--max-delay', '0.1',
+                       '--delays-per-order', '1', '--json', str(out)]) == 0
+    ch = json.loads(out.read_text())['chosen']
+    assert ch['stable'] and ch['fit_pct'] > 90.0
+    assert abs(ch['v0'] - data.v[0]) < 5.0 or abs(ch['y0'] - data.y[0]) < 5.0
+    poles = np.array([complex(*q) if isinstance(q, list) else complex(q) for q in ch['poles']])
+    for p in YAW_STAR_POLES:
+        assert np.min(np.abs(poles - p)) / abs(p) < 0.1, (p, poles)
+    assert 'yaw unwrapped' in ' '.join(json.loads(out.read_text())['notes'])

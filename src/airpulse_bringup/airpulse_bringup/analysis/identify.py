@@ -31,6 +31,7 @@ from airpulse_bringup.analysis.oe import (
     format_roots,
     linear_delay_scan,
 )
+from airpulse_estimator.heading import heading_from_euler
 
 __all__ = ['DEFAULT_ORDERS', 'IOData', 'Identification', 'identify', 'load_io', 'main']
 
@@ -38,9 +39,16 @@ DEFAULT_ORDERS: tuple[tuple[int, int], ...] = ((2, 1), (3, 1), (3, 2))
 """(poles n, zeros m) candidates of the paper: n in {2, 3}, m in {1, 2}, m < n."""
 
 
+def rank_candidates(cands: list[Candidate]) -> list[Candidate]:
+    """Stable candidates first, each group by BIC: the paper's Table holds only asymptotically
+    stable models (Results, "All identified poles lie in the open left-half plane"), so an
+    unstable model is chosen only when no candidate is stable."""
+    return sorted(cands, key=lambda c: (not c.model.stable, c.bic))
+
+
 @dataclass
 class Identification:
-    """All candidates ranked by BIC (``candidates[0]`` is the chosen model)."""
+    """All candidates ranked stable first, then by BIC (``candidates[0]`` is the chosen model)."""
 
     candidates: list[Candidate]
     arx: dict = field(default_factory=dict)
@@ -51,6 +59,11 @@ class Identification:
     def best(self) -> Candidate:
         return self.candidates[0]
 
+    @property
+    def best_unstable(self) -> Candidate | None:
+        """The unstable candidate of lowest BIC (reported apart), None if every candidate is stable."""
+        return next((c for c in self.candidates if not c.model.stable), None)
+
 
 
 
@@ -58,8 +71,8 @@ class Identification:
 def identify(v, y, dt, orders=DEFAULT_ORDERS, max_delay=30, delays_per_order=2, n_refine=2,
              f_scale=1.0, delays=None, progress=None) -> Identification:
     """Paper Methods "Closed-loop system identification": ARX pre-screening of
-    orders and delays, soft-L1 OE fits of every (n, m) candidate, ranked by BIC
-    (best first).
+    orders and delays, soft-L1 OE fits of every (n, m) candidate, ranked stable first,
+    then by BIC (:func:`rank_candidates`).
 
     Per candidate order: an OE fit at the best ARX delay (seeds: the ARX(n, n)
     d2c poles, the dominant d2c poles of the rich screening ARX, generic sets);
@@ -106,7 +119,7 @@ def identify(v, y, dt, orders=DEFAULT_ORDERS, max_delay=30, delays_per_order=2, 
             extra = [d for _, d in lin if d != c0.model.delay][:delays_per_order]
             for d in extra:
                 run(n, m, d, [c0.model.poles], False, 1)
-    cands.sort(key=lambda c: c.bic)
+    cands = rank_candidates(cands)
     summary = {
         'delay_screen': [{'delay': r['delay'], 'rss': r['rss']} for r in arx['delays'][:10]],
         'order_screen': [{'n': r['n'], 'delay': r['delay'], 'bic': r['bic'],
@@ -158,6 +171,23 @@ def _resample(tv, v, ty, y, start, end, dt=None):
     return t, vv, yy, dt, t_origin
 
 
+def unwrap_heading_deg(v, y, unwrap_input: bool = True):
+    """Yaw identification data without the +-180 deg cut [deg].
+
+    The output (and, for a reference input, the input) is unwrapped, then the output is moved by
+    a whole number of turns so that it starts within 180 deg of the input: a heading that starts
+    near +-180 deg would otherwise give offsets ``v0``, ``y0`` a turn apart.
+    """
+    y = np.degrees(np.unwrap(np.radians(np.asarray(y, float))))
+    v = np.asarray(v, float)
+    if unwrap_input:
+        v = np.degrees(np.unwrap(np.radians(v)))
+        if np.isfinite(v).any() and np.isfinite(y).any():
+            y_start, v_start = y[np.isfinite(y)][0], v[np.isfinite(v)][0]
+            y = y - 360.0 * np.round((y_start - v_start) / 360.0)
+    return v, y
+
+
 _LEGACY = {
     ('pitch', 'reference'): ('Target_pitch', 'LRS_pitch'),
     ('pitch', 'command'): ('Pitch_offset', 'LRS_pitch'),
@@ -166,14 +196,29 @@ _LEGACY = {
 }
 
 
+def _unwrap_on_times(tv, v, ty, y, unwrap_input):
+    """:func:`unwrap_heading_deg` for input and output on their own time bases (finite samples)."""
+    tv, v, ty, y = (np.asarray(a, float).copy() for a in (tv, v, ty, y))
+    ok_v, ok_y = np.isfinite(v) & np.isfinite(tv), np.isfinite(y) & np.isfinite(ty)
+    ov, oy = np.argsort(tv[ok_v], kind='stable'), np.argsort(ty[ok_y], kind='stable')
+    vv, yy = v[ok_v][ov], y[ok_y][oy]
+    if len(vv) == 0 or len(yy) == 0:
+        return v, y
+    vv, yy = unwrap_heading_deg(vv, yy, unwrap_input)
+    v_idx, y_idx = np.nonzero(ok_v)[0][ov], np.nonzero(ok_y)[0][oy]
+    v[v_idx], y[y_idx] = vv, yy
+    return v, y
+
+
 def _load_csv(log: LegacyLog, axis, input_kind, start, end):
     vin, yout = _LEGACY[(axis, input_kind)]
     tv, v = log.signal(vin)
     ty, y = log.signal(yout)
     notes = [f'legacy CSV: input {vin}, output {yout} (degrees, as logged)']
     if axis == 'yaw':
-        y = np.degrees(np.unwrap(np.radians(y)))
-        notes.append('yaw output unwrapped')
+        v, y = _unwrap_on_times(tv, v, ty, y, input_kind == 'reference')
+        same_turn = ' with the reference, on the same turn' if input_kind == 'reference' else ''
+        notes.append('yaw output unwrapped' + same_turn)
     t, vv, yy, dt, t0 = _resample(tv, v, ty, y, start, end)
     return IOData(t=t, v=vv, y=yy, dt=dt, input_name=vin, output_name=yout, source=str(log.path),
                   t_origin=t0, notes=notes)
@@ -224,9 +269,23 @@ def _load_bag(log: FlightLog, axis, input_kind, start, end):
         notes.append(f'STAR channel: command {ifield} (A) is dimensionless, not converted')
     else:
         v = np.degrees(v)
-    y = np.degrees(np.unwrap(y) if axis == 'yaw' else y)
     if axis == 'yaw':
-        v = np.degrees(np.unwrap(np.radians(v))) if units_in == 'deg' and input_kind == 'reference' else v
+        if otopic in ROLES['attitude']:
+            # the heading (twist about the world vertical), not the Euler yaw: docs in
+            # airpulse_estimator.heading
+            try:
+                _, _, roll = log.series(otopic, 'roll')
+                _, _, pitch = log.series(otopic, 'pitch')
+                y = heading_from_euler(roll, pitch, y)
+                ofield = 'heading'
+                notes.append(f'yaw output: the heading of {otopic} (twist about the world vertical)')
+            except AnalysisError:
+                pass
+        v, y = _unwrap_on_times(tv, v, ty, np.degrees(y),
+                                units_in == 'deg' and input_kind == 'reference')
+        notes.append('yaw unwrapped')
+    else:
+        y = np.degrees(y)
     t, vv, yy, dt, t0 = _resample(tv, v, ty, y, start, end)
     return IOData(t=t, v=vv, y=yy, dt=dt, input_name=f'{itopic}.{ifield}', output_name=f'{otopic}.{ofield}',
                   source=str(log.path), units_in=units_in, t_origin=t0, notes=notes)
@@ -344,6 +403,13 @@ def main(argv: list[str] | None = None) -> int:
           f'v0 {b.model.v0:.3g}, y0 {b.model.y0:.3g}')
     for note in b.model.diagnostics():
         print(f'  note: {note}')
+    bu = result.best_unstable
+    if bu is not None and bu is not b:
+        print(f'  best unstable candidate (not chosen: the paper keeps stable models): '
+              f'{bu.model.n} poles/{bu.model.m} zeros, delay {bu.model.delay_s:.2f} s, '
+              f'fit {bu.fit_pct:.2f} %, BIC {bu.bic:.1f}, poles {format_roots(bu.model.poles)}')
+    elif bu is b:
+        print('  note: no stable candidate; the chosen model is unstable')
     if args.json:
         doc = {
             'source': data.source, 'axis': args.axis, 'input': args.input, 'model': model_name,
@@ -352,6 +418,7 @@ def main(argv: list[str] | None = None) -> int:
             'interval_s': [float(data.t[0]), float(data.t[-1])], 'dt': data.dt, 'n_samples': len(data.t),
             'notes': data.notes, 'chosen': b.to_dict(u),
             'runners_up': [c.to_dict(u) for c in result.candidates[1:]], 'arx_prescreen': result.arx,
+            'best_unstable': None if result.best_unstable is None else result.best_unstable.to_dict(u),
         }
         Path(args.json).write_text(json.dumps(doc, indent=2))
         print(f'wrote {args.json}')
