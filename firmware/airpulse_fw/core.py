@@ -33,7 +33,7 @@ Behaviours (docs/protocol.md section 4, HEARTBEAT and SERVO_CMD):
 - Pulse limits: SERVO_CMD pulses are clamped to ``pulse_limits_us``
   (500..2500 us) and applied at once (no queue).
 - TEXT: every state change is a TEXT line (kept in :attr:`log` when
-  ``keep_log``, for the simulator's ROS log).
+  ``keep_log``; ``on_text`` is called with each).
 """
 
 from airpulse_fw import VERSION
@@ -76,7 +76,7 @@ class Firmware:
                  servo_timeout_us=100000, host_timeout_us=500000, pulse_limits_us=(500, 2500),
                  neutral_us=(1500.0, 1500.0), us_per_rad=896.0, direction=(1, -1), rc_override=False,
                  override_channel=4, override_threshold_us=1700, firmware_version=VERSION,
-                 keep_log=False, boot_text=None):
+                 keep_log=False, boot_text=None, on_text=None):
         self.clock = clock
         self.stamp = stamp if stamp is not None else clock
         self.heartbeat_period_us = int(1e6 / heartbeat_rate_hz)
@@ -93,6 +93,7 @@ class Firmware:
         self.encoder = proto.Encoder()
         self.decoder = proto.Decoder()
         self.log = [] if keep_log else None
+        self.on_text = on_text          # hook called with (level, text) of every TEXT (the simulator's log)
         self.on_servo_cmd = None        # hook called after each applied SERVO_CMD (the simulator's lockstep)
         # counters
         self.frames_rx = 0
@@ -292,6 +293,8 @@ class Firmware:
         """A TEXT line (and into :attr:`log` when kept)."""
         if self.log is not None:
             self.log.append((level, text))
+        if self.on_text is not None:
+            self.on_text(level, text)
         self._send(self.encoder.text(self.stamp(), level, text))
 
     def drain(self):

@@ -375,6 +375,11 @@ class Decoder:
         self._last = {}
 
     @property
+    def stats(self):
+        """The counters (this object: the host decoder's ``stats`` spelling)."""
+        return self
+
+    @property
     def framing_errors(self):
         return self.cobs_errors + self.length_errors + self.oversize_errors
 

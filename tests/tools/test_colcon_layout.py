@@ -79,6 +79,15 @@ def test_installed_command_runs_from_sourced_workspace(colcon_install):
     assert 'usage: airpulse' in out.stdout
 
 
+def test_firmware_core_installed_with_the_bridge(colcon_install):
+    """sim_board runs the board firmware's portable core: it installs with airpulse_bridge."""
+    site = list((colcon_install / 'airpulse_bridge' / 'lib').glob('python3*/site-packages'))
+    assert len(site) == 1
+    for name in ('__init__.py', 'protocol.py', 'core.py', 'crsf.py'):
+        installed = site[0] / 'airpulse_fw' / name
+        assert installed.read_bytes() == (REPO / 'firmware' / 'airpulse_fw' / name).read_bytes(), name
+
+
 def test_installed_sim_board_finds_its_tables_and_streams_imu(colcon_install, tmp_path):
     """The installed sim_board runs from the install tree (not the source checkout: its data
     tables are package data of the installed airpulse_bridge) and streams IMU frames."""

@@ -1,9 +1,10 @@
 """``sim_board``: the simulated AirPulse board as a ROS 2 node.
 
 A thin layer over :class:`airpulse_bridge.sim.firmware.SimFirmware` (the
-board's firmware behaviours, the physics plant of :mod:`airpulse_bridge.sim.plant`
-and the sensors of :mod:`airpulse_bridge.sim.sensors`). It serves the board
-link protocol (docs/protocol.md) exactly as the ESP32 does, so the host's
+board firmware's own portable core, firmware/airpulse_fw, on the physics
+plant of :mod:`airpulse_bridge.sim.plant` and the sensors of
+:mod:`airpulse_bridge.sim.sensors`). It serves the board link protocol
+(docs/protocol.md) exactly as the ESP32 does, so the host's
 ``board_bridge`` connects to it with its ``port`` URL and nothing downstream
 knows the difference (architecture note, "The graph").
 
