@@ -102,6 +102,7 @@ class Firmware:
         self.host_heartbeats = 0
         self.watchdog_trips = 0
         self.ignored_servo_cmds = 0
+        self.invalid_samples = 0        # sensor samples with a NaN: not sent
         # state
         self.armed = False
         self.watchdog_tripped = False
@@ -273,17 +274,45 @@ class Firmware:
         self._out.append(frame)
         self.frames_tx += 1
 
+    # Sensor samples: saturated at the sensor ranges of docs/protocol.md 2 (a rotated axis can
+    # exceed them), a NaN sample is not sent (counted in ``invalid_samples``).
+
     def send_imu(self, t_us, accel, gyro, temperature):
-        self._send(self.encoder.imu(t_us, accel, gyro, temperature))
+        a = proto.ACCEL_RANGE
+        g = proto.GYRO_RANGE
+        vals = (_sat(accel[0], -a, a), _sat(accel[1], -a, a), _sat(accel[2], -a, a),
+                _sat(gyro[0], -g, g), _sat(gyro[1], -g, g), _sat(gyro[2], -g, g),
+                _sat(temperature, proto.TEMPERATURE_RANGE[0], proto.TEMPERATURE_RANGE[1]))
+        if None in vals:
+            self.invalid_samples += 1
+            return
+        self._send(self.encoder.imu(t_us, vals[0:3], vals[3:6], vals[6]))
 
     def send_mag(self, t_us, field):
-        self._send(self.encoder.mag(t_us, field))
+        m = proto.MAG_RANGE
+        vals = (_sat(field[0], -m, m), _sat(field[1], -m, m), _sat(field[2], -m, m))
+        if None in vals:
+            self.invalid_samples += 1
+            return
+        self._send(self.encoder.mag(t_us, vals))
 
     def send_baro(self, t_us, pressure, temperature):
-        self._send(self.encoder.baro(t_us, pressure, temperature))
+        p = _sat(pressure, proto.PRESSURE_RANGE[0], proto.PRESSURE_RANGE[1])
+        t = _sat(temperature, proto.TEMPERATURE_RANGE[0], proto.TEMPERATURE_RANGE[1])
+        if p is None or t is None:
+            self.invalid_samples += 1
+            return
+        self._send(self.encoder.baro(t_us, p, t))
 
     def send_power(self, t_us, bus_voltage, servo_current):
-        self._send(self.encoder.power(t_us, bus_voltage, servo_current))
+        c = proto.CURRENT_RANGE
+        v = _sat(bus_voltage, proto.BUS_VOLTAGE_RANGE[0], proto.BUS_VOLTAGE_RANGE[1])
+        c0 = _sat(servo_current[0], -c, c)
+        c1 = _sat(servo_current[1], -c, c)
+        if v is None or c0 is None or c1 is None:
+            self.invalid_samples += 1
+            return
+        self._send(self.encoder.power(t_us, v, (c0, c1)))
 
     def send_rc(self, t_us=None):
         self._send(self.encoder.rc(self.stamp() if t_us is None else t_us, self.rc_override,
@@ -304,6 +333,13 @@ class Firmware:
         out = b''.join(self._out)
         self._out = []
         return out
+
+
+def _sat(x, lo, hi):
+    """``x`` saturated to [lo, hi]; None for NaN."""
+    if x != x:
+        return None
+    return lo if x < lo else (hi if x > hi else x)
 
 
 def _stick(us):

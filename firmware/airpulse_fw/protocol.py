@@ -68,6 +68,21 @@ MAX_ENCODED = MAX_RAW + MAX_RAW // 254 + 1                   # 214
 FIRMWARE_VERSION_BYTES = 16
 RC_MAX_CHANNELS = 16
 
+
+def f32(x):
+    """``x`` rounded to float32 (the wire's float; the sensor ranges compare as float32)."""
+    return struct.unpack('<f', struct.pack('<f', x))[0]
+
+
+# Sensor ranges (docs/protocol.md 2, "Sensor ranges"): inclusive, per axis, as float32.
+ACCEL_RANGE = f32(16.0 * 9.80665)              # ICM-42688-P +-16 g [m/s^2]
+GYRO_RANGE = f32(2000.0 * 0.017453292519943295)  # +-2000 deg/s [rad/s]
+MAG_RANGE = f32(2000e-6)                       # BMM350 +-2000 uT [T]
+PRESSURE_RANGE = (f32(30000.0), f32(125000.0))  # BMP390L [Pa]
+TEMPERATURE_RANGE = (f32(-40.0), f32(85.0))    # operating range [deg C]
+BUS_VOLTAGE_RANGE = (0.0, f32(26.0))           # INA219 [V]
+CURRENT_RANGE = f32(3.2)                       # INA219 over the 0.1 ohm shunt [A]
+
 # --------------------------------------------------------------------------- CRC-32
 
 _CRC_TABLE = None
@@ -248,12 +263,19 @@ class Encoder:
 # --------------------------------------------------------------------------- decoding
 
 
-def _finite(x):
-    return x == x and x - x == 0.0      # NaN != NaN; inf - inf is NaN
+def _within(r, values):
+    for x in values:
+        if not -r <= x <= r:          # False for NaN
+            return False
+    return True
+
+
+def _between(lo_hi, x):
+    return lo_hi[0] <= x <= lo_hi[1]
 
 
 def valid(msg_id, body):
-    """Rule 7: every float finite and every flag byte in range (docs/protocol.md 2)."""
+    """Rule 7: floats finite and within the sensor ranges, flag bytes in range (docs/protocol.md 2)."""
     if msg_id == TEXT:
         return True
     v = struct.unpack(FMT[msg_id], body)
@@ -263,9 +285,15 @@ def valid(msg_id, body):
         return v[1] <= 1
     if msg_id == RC:
         return v[1] <= 1 and v[2] <= RC_MAX_CHANNELS
-    for x in v[1:]:
-        if not _finite(x):
-            return False
+    if msg_id == IMU:
+        return (_within(ACCEL_RANGE, v[1:4]) and _within(GYRO_RANGE, v[4:7])
+                and _between(TEMPERATURE_RANGE, v[7]))
+    if msg_id == MAG:
+        return _within(MAG_RANGE, v[1:4])
+    if msg_id == BARO:
+        return _between(PRESSURE_RANGE, v[1]) and _between(TEMPERATURE_RANGE, v[2])
+    if msg_id == POWER:
+        return _between(BUS_VOLTAGE_RANGE, v[1]) and _within(CURRENT_RANGE, v[2:4])
     return True
 
 

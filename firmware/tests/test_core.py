@@ -213,3 +213,23 @@ def test_loop_timer_report():
     s = lt.report()
     assert 'busy mean 2100 us, max 12000 us (120% of the cycle)' in s and 'overruns 1 of 10' in s, s
     assert lt.cycles == 0
+
+
+def test_samples_saturated_at_sensor_ranges_and_nan_not_sent():
+    fw, host, clock = make()
+    fw.drain()
+    inf = float('inf')
+    fw.send_imu(5, (200.0, -inf, 1.0), (40.0, -40.0, 0.1), 99.0)
+    fw.send_mag(5, (3e-3, -3e-3, 1e-5))
+    fw.send_baro(5, 200000.0, -50.0)
+    fw.send_power(5, 30.0, (5.0, -5.0))
+    fw.send_imu(5, (float('nan'), 0.0, 0.0), (0.0, 0.0, 0.0), 20.0)
+    fw.send_power(5, 8.0, (0.1, float('nan')))
+    host.collect()
+    assert host.dec.rejected == 0 and fw.invalid_samples == 2
+    imu, = host.of(p.IMU)
+    assert imu['accel'][0] == p.ACCEL_RANGE and imu['accel'][1] == -p.ACCEL_RANGE and imu['accel'][2] == 1.0
+    assert imu['gyro'][0] == p.GYRO_RANGE and imu['temperature'] == 85.0
+    assert host.of(p.MAG)[0]['magnetic_field'][0] == p.MAG_RANGE
+    assert host.of(p.BARO)[0]['pressure'] == 125000.0 and host.of(p.BARO)[0]['temperature'] == -40.0
+    assert host.of(p.POWER)[0]['bus_voltage'] == 26.0 and host.of(p.POWER)[0]['servo_current'][1] == -p.CURRENT_RANGE

@@ -181,3 +181,24 @@ def test_text_truncated_at_code_point():
     hb = e.heartbeat(True, False, False, 1, 'x' * 15 + '\u00e9')     # 17 bytes -> cut to 15
     (mid, _s, b), = p.Decoder().feed(hb)
     assert p.fields(mid, b)['firmware_version'] == 'x' * 15
+
+
+def test_values_outside_the_sensor_ranges_are_invalid():
+    e = p.Encoder()
+    d = p.Decoder()
+    g = 9.80665
+    ok = e.imu(0, (16 * g, -16 * g, 0.0), (34.9065, -34.9065, 0.0), 85.0)    # saturated passes
+    frames = [e.imu(0, (16.01 * g, 0.0, 0.0), (0.0, 0.0, 0.0), 20.0),
+              e.imu(0, (0.0, 0.0, 0.0), (0.0, 35.0, 0.0), 20.0),
+              e.imu(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 85.5),
+              e.mag(0, (0.0, 2.1e-3, 0.0)), e.baro(0, 29000.0, 20.0), e.baro(0, 101325.0, -41.0),
+              e.power(0, 26.5, (0.0, 0.0)), e.power(0, 8.0, (0.0, -3.3))]
+    assert len(d.feed(ok)) == 1
+    assert d.feed(b''.join(frames)) == [] and d.invalid_values == len(frames)
+    hb = bytearray(p.cobs_decode(e.heartbeat(True, False, False, 0)[1:-1]))
+    for i, v in ((4, 2), (5, 0x08)):          # sender 2; an unknown flag bit
+        bad = bytearray(hb)
+        bad[i] = v
+        raw = bytes(bad[:-4])
+        assert d.feed(b'\x00' + p.cobs_encode(raw + struct.pack('<I', p.crc32(raw))) + b'\x00') == []
+    assert d.invalid_values == len(frames) + 2
