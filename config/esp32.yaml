@@ -65,6 +65,8 @@ attitude_controller:
     amplitude_deg: 45.0
     frequency: 3.25
     estimate_timeout: 0.05
+    stamp_future_tolerance: 0.05      # an estimate stamped further ahead of the node clock is rejected [s]
+    arm_fresh_estimates: 10           # arming needs this many consecutive fresh estimates from `estimator`
     auto_arm: false
     reference: profile                # profile | topic | fixed
     profile: step                     # the paper's Fig. 5F pitch steps

@@ -90,6 +90,8 @@ attitude_controller:
     frequency: 3.25
     estimate_timeout: 0.2              # 50 ms on the real board (esp32.yaml); the simulated graph shares
                                       # a laptop CPU, whose scheduling stalls exceed 50 ms under load
+    stamp_future_tolerance: 0.05      # an estimate stamped further ahead of the node clock is rejected [s]
+    arm_fresh_estimates: 10           # arming needs this many consecutive fresh estimates from `estimator`
     auto_arm: false
     reference: profile                # profile | topic | fixed
     profile: step                     # the paper's Fig. 5F pitch steps

@@ -11,7 +11,6 @@ import pytest
 from airpulse_controller.allocation import (
     AllocationConfig,
     Allocator,
-    AttitudeControlLaw,
     Bounds,
     Channel,
     ChannelSigns,
@@ -19,6 +18,7 @@ from airpulse_controller.allocation import (
     decompose,
     reconstruct,
 )
+from airpulse_controller.control_law import AttitudeControlLaw
 from airpulse_controller.pid import PidGains
 from tests.conftest import FLIGHT_LOG
 

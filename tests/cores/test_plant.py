@@ -256,7 +256,8 @@ def fly_closed_loop(channel, duration, pitch_ref, yaw_ref=None):
         ch, pg, yg = alloc.Channel.OFFSET, pid.PidGains(0.6, 0.45, 0.05), pid.PidGains(0.15, 0.0, 0.0)
     else:
         ch, pg, yg = alloc.Channel.STAR, pid.PidGains(0.6, 0.7, 0.07), pid.PidGains(0.17, 0.0, 0.0)
-    law = alloc.AttitudeControlLaw(pg, yg, alloc.AllocationConfig(channel=ch))
+    control_law = pytest.importorskip('airpulse_controller.control_law')
+    law = control_law.AttitudeControlLaw(pg, yg, alloc.AllocationConfig(channel=ch))
     rls = _Rls()
     per_cmd = int(round(0.01 / plant.p.dt))
     rows = []

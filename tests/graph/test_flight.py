@@ -374,3 +374,32 @@ def test_recorder_has_every_flight_topic_before_arming(tmp_path):
     assert first_armed > 0 and not any(m.armed for m in servo[:first_armed])
     mods = [m for _, m in msgs['/control/modulation']]
     assert not mods[0].armed
+
+
+def test_disarm_from_another_node_ends_the_flight_naming_it(tmp_path):
+    """Attack: a foreign node calls the controller's arm(false) mid-flight. The disarm is accepted
+    (safe), and the flight director used to carry on flying the profile unaware."""
+    import rclpy
+    from std_srvs.srv import SetBool
+
+    bag = tmp_path / 'foreign-disarm'
+    run = Run(['sim', '--duration', '30', '--bag', str(bag), '--no-report'], tmp_path)
+    run.wait_for_line(FLYING, 90)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=run.domain_id)
+    try:
+        rogue = rclpy.create_node('rogue', context=context)
+        client = rogue.create_client(SetBool, 'arm')
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(SetBool.Request(data=False))
+        from rclpy.executors import SingleThreadedExecutor
+
+        ex = SingleThreadedExecutor(context=context)
+        ex.add_node(rogue)
+        ex.spin_until_future_complete(future, timeout_sec=5.0)
+        assert future.done() and future.result().success
+        code = run.wait(60)
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert code == 6, run.output[-3000:]
+    assert re.search(r'disarmed by .*/rogue', run.output), run.output[-3000:]

@@ -36,9 +36,11 @@ class Rig:
         # a shared 2-core machine can pause the probe for > 50 ms: tests not about the
         # timeout use a generous one so that no spurious failsafe interferes
         params.setdefault('estimate_timeout', 0.5)
+        params.setdefault('arm_fresh_estimates', 3)
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         self.node = ctx.add_node(AttitudeControllerNode(context=ctx.context, parameter_overrides=overrides))
-        self.probe = ctx.create_node('probe')
+        # the graph's estimator by name: the controller takes attitude from no other node
+        self.probe = ctx.create_node('estimator')
         self.pub = self.probe.create_publisher(AttitudeEstimate, 'attitude', COMMAND_QOS)
         self.mods: list[Modulation] = []
         self.status: list[ControllerStatus] = []
@@ -260,3 +262,89 @@ def test_board_link_loss_disarms(ros_context):
     assert rig.pump(lambda: len(rig.mods) > first_neutral + 3)
     assert all(not m.armed and m.delta_s == 0.0 for m in rig.mods[first_neutral:])
     assert rig.pump(lambda: rig.status and not rig.status[-1].armed)
+
+
+def test_one_future_stamp_does_not_keep_a_dead_estimator_fresh(ros_context):
+    """Attack: one ``attitude`` stamped an hour ahead, then the estimator dies. The controller
+    used to keep the max of the stamps and call that fresh for the rest of the flight."""
+    rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0, auto_arm=True,
+              estimate_timeout=0.15)
+    assert rig.pump(lambda: sum(1 for s in rig.status if s.armed and not s.failsafe) >= 10)
+    rig.estimate(age=-3600.0)
+    n = len(rig.status)
+    assert ros_context.spin_until(lambda: any(s.failsafe for s in rig.status[n:]), 3.0), \
+        'a future stamp kept the dead estimator fresh'
+    assert ros_context.spin_until(lambda: rig.status[-1].failsafe_reason == 'stale', 3.0)
+    assert rig.node.supervisor.estimates_rejected >= 1
+    assert rig.mods[-1].delta_s == 0.0
+
+
+def test_use_sim_time_staleness_runs_on_the_node_clock(ros_context):
+    """With use_sim_time the checks run on /clock: wall-stamped estimates on a clock that says
+    otherwise are never fresh (no arming), estimates on the sim clock are; and a dead estimator
+    trips the failsafe while /clock runs on."""
+    from rosgraph_msgs.msg import Clock
+
+    rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0, auto_arm=True,
+              estimate_timeout=0.15, use_sim_time=True)
+    clock_pub = rig.probe.create_publisher(Clock, '/clock', 10)
+    assert ros_context.spin_until(lambda: clock_pub.get_subscription_count() >= 1, 10.0)
+    sim = [5_000_000_000]   # sim time starts at 5 s; the probe's estimates are stamped on the wall clock
+
+    def tick_clock():
+        sim[0] += 10_000_000
+        clock_pub.publish(Clock(clock=ns_to_stamp(sim[0])))
+    for _ in range(30):
+        tick_clock()
+        rig.estimate()
+        ros_context.spin_for(0.01)
+    r = rig.call_arm(True)
+    assert not r.success and 'future stamp' in r.message, r.message
+    assert not any(s.armed for s in rig.status)
+
+    def sim_estimate():
+        m = AttitudeEstimate()
+        m.header.stamp = ns_to_stamp(sim[0])
+        rig.pub.publish(m)
+    for _ in range(30):
+        tick_clock()
+        sim_estimate()
+        ros_context.spin_for(0.01)
+    assert ros_context.spin_until(lambda: rig.status and rig.status[-1].armed, 2.0)
+    assert not rig.status[-1].failsafe
+    n = len(rig.status)
+    for _ in range(40):          # the estimator dies, /clock goes on
+        tick_clock()
+        ros_context.spin_for(0.01)
+    assert any(s.failsafe and s.failsafe_reason == 'stale' for s in rig.status[n:])
+
+
+def test_attitude_from_another_node_is_ignored_and_cannot_arm(ros_context):
+    """Attack: a foreign node publishes fresh-looking estimates (the graph's estimator is not
+    running). Arming used to be accepted after one of them."""
+    rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0)
+    rogue = ros_context.create_node('rogue')
+    pub = rogue.create_publisher(AttitudeEstimate, 'attitude', COMMAND_QOS)
+    assert ros_context.spin_until(lambda: pub.get_subscription_count() >= 1, 10.0)
+    for _ in range(50):
+        m = AttitudeEstimate()
+        m.header.stamp = rogue.get_clock().now().to_msg()
+        pub.publish(m)
+        ros_context.spin_for(0.005)
+    ros_context.spin_for(0.3)        # the last of them delivered
+    r = rig.call_arm(True)
+    assert not r.success and 'no estimate' in r.message, r.message
+    assert rig.node.supervisor.foreign_estimates >= 40 and rig.node.supervisor.consecutive_fresh == 0
+
+
+def test_disarm_from_another_node_is_accepted_and_names_it(ros_context):
+    rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0, auto_arm=True)
+    assert rig.pump(lambda: any(s.armed for s in rig.status))
+    rogue = ros_context.create_node('rogue')
+    client = rogue.create_client(SetBool, 'arm')
+    assert client.wait_for_service(timeout_sec=10.0)
+    future = client.call_async(SetBool.Request(data=False))
+    assert ros_context.spin_until(future.done, 5.0)
+    r = future.result()
+    assert r.success and '/rogue' in r.message, r.message
+    assert not rig.node.armed

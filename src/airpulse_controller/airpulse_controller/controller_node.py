@@ -23,14 +23,16 @@ Topics
   time restarts at the next estimate, heading origin = yaw then); refused while
   in failsafe. false disarms: neutral modulation with armed = false.
 
-Failsafe: an estimate older than ``estimate_timeout`` (its stamp against the
-node clock; a timer checks too, so a dead estimator trips it) or with a
-non-finite feedback -> neutral modulation (zero modulation at the nominal
-rhythm, the armed flag unchanged), integrators frozen, reported in the log and
-in control/status. It clears on the next fresh finite estimate (derivative
-restarted, no integration over the gap). Times: the message stamps and the
-node clock (ROS time; sim time when ``use_sim_time`` is set) are used
-consistently.
+Supervision (arming, disarming, failsafe, freshness) is the ROS-free
+:class:`airpulse_controller.supervisor.Supervisor`; this node hands it every
+input with the node-clock time (ROS time; sim time when ``use_sim_time`` is
+set) and publishes what it returns. ``attitude`` is taken only from the graph's
+own ``estimator`` (publisher identity, :mod:`airpulse_ros.identity`); a stamp
+more than ``stamp_future_tolerance`` ahead of the clock or ``estimate_timeout``
+behind it is rejected and counted; staleness runs on the receipt time of the
+last fresh estimate; arming needs ``arm_fresh_estimates`` consecutive fresh
+estimates. A disarm is always accepted; the log names the other clients of the
+``arm`` service when someone else than the flight director may have asked.
 
 Units: the paper's gains act on degree errors; the same numbers act here on
 radians with the identical loop gain (the loop is linear). The STAR parameter
@@ -42,6 +44,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -49,13 +52,12 @@ from std_srvs.srv import SetBool
 
 from airpulse_controller.allocation import (
     AllocationConfig,
-    AttitudeControlLaw,
     Bounds,
     Channel,
     ChannelSigns,
     Nominal,
-    WingCommand,
 )
+from airpulse_controller.control_law import AttitudeControlLaw
 from airpulse_controller.pid import PidGains
 from airpulse_controller.references import (
     DEFAULT_STEP_PITCH_DEG,
@@ -67,9 +69,11 @@ from airpulse_controller.references import (
     TopicReference,
     make_profile,
 )
+from airpulse_controller.supervisor import FreshnessConfig, Output, Supervisor
 from airpulse_estimator.heading import heading_from_euler
 from airpulse_msgs.msg import AttitudeEstimate, AttitudeSetpoint, ControllerStatus, LinkStatus, Modulation
 from airpulse_ros import COMMAND_QOS, STATE_QOS, ns_to_stamp, run_node, stamp_to_ns
+from airpulse_ros.identity import PublisherGate, create_identified_subscription
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
 from airpulse_ros.realtime import declare_realtime
 
@@ -163,6 +167,12 @@ def parameter_table(channel: str) -> list[Param]:
         # safety
         Param('estimate_timeout', 0.05, 'failsafe when the attitude estimate is older than this [s]',
               low=0.005, high=1.0, read_only=True),
+        Param('stamp_future_tolerance', 0.05, 'an estimate stamped further ahead of the node clock is '
+              'rejected and counted [s]', low=0.0, high=1.0, read_only=True),
+        Param('arm_fresh_estimates', 10, 'arming needs this many consecutive fresh estimates from the '
+              'estimator', low=1, high=1000, read_only=True),
+        Param('estimator_node', 'estimator', 'the only node whose attitude is used (publisher identity)',
+              read_only=True),
         Param('auto_arm', False, 'arm at the first fresh estimate (default: wait for the arm service)'),
         # reference
         Param('reference', 'profile', 'reference source', choices=('profile', 'topic', 'fixed')),
@@ -249,38 +259,30 @@ class AttitudeControllerNode(Node):
             raise ParameterRangeError(self.get_name(), *problem)
         allocation = build_allocation(self.p, self.channel)
         self._profile = build_profile(self.p)
+        self.disarm_on_link_loss = declare_parameters(self, [Param(
+            'disarm_on_link_loss', True, 'disarm when board/link reports the board lost (no heartbeat)',
+            read_only=True)])['disarm_on_link_loss']
         self.add_on_set_parameters_callback(self._check_combination)
         self.add_post_set_parameters_callback(self._apply)
 
         self.law = AttitudeControlLaw(_gains(self.p, 'pitch'), _gains(self.p, 'yaw'), allocation,
                                       derivative_cutoff_hz=self.p['derivative_cutoff_hz'])
         self.topic_reference = TopicReference(self._fixed().at(0.0))
-        self.timeout_ns = int(self.p['estimate_timeout'] * 1e9)
-
-        self.armed = False
-        self._auto_arm_used = False
-        self._start_pending = False
-        self._t0_ns = 0
-        self._yaw_origin = 0.0
-        self._prev_stamp_ns: int | None = None
-        self._last_stamp_ns: int | None = None   # last fresh, finite estimate
-        self._last_rx_ns: int | None = None      # last estimate of any kind (stamp)
-        self._last_feedback = (0.0, 0.0)
+        freshness = FreshnessConfig.from_seconds(
+            self.p['estimate_timeout'], self.p['stamp_future_tolerance'], self.p['arm_fresh_estimates'])
+        self.supervisor = Supervisor(
+            self.law, freshness,
+            self.reference_at, auto_arm=self.p['auto_arm'], disarm_on_link_loss=self.disarm_on_link_loss)
         self._last_ref: Reference | None = None
-        self.failsafe_reason = 'no estimate'
-        self.estimates_received = 0
-        self.failsafe_count = 0
+        self._logged: dict[str, float] = {}
 
         self.mod_pub = self.create_publisher(Modulation, 'control/modulation', COMMAND_QOS)
         self.status_pub = self.create_publisher(ControllerStatus, 'control/status', COMMAND_QOS)
-        self.create_subscription(AttitudeEstimate, 'attitude', self._on_attitude, COMMAND_QOS)
+        self.estimator_gate = PublisherGate(self, 'attitude', self.p['estimator_node'])
+        create_identified_subscription(self, AttitudeEstimate, 'attitude', self._on_attitude, COMMAND_QOS)
         self.create_subscription(AttitudeSetpoint, 'attitude/setpoint', self._on_setpoint, COMMAND_QOS)
         self.create_service(SetBool, 'arm', self._on_arm)
-        self.disarm_on_link_loss = declare_parameters(self, [Param(
-            'disarm_on_link_loss', True, 'disarm when board/link reports the board lost (no heartbeat)',
-            read_only=True)])['disarm_on_link_loss']
         self.realtime = declare_realtime(self, priority=44)   # applied by run_node / the composed graph
-        self.link_connected: bool | None = None
         self.create_subscription(LinkStatus, 'board/link', self._on_link, STATE_QOS)
         self.create_timer(min(self.p['estimate_timeout'] / 2.0, 0.05), self._on_timer)
         self.get_logger().info(
@@ -327,6 +329,7 @@ class AttitudeControllerNode(Node):
         if names & set(REFERENCE_NAMES):
             self._profile = build_profile(self.p)
             self.topic_reference.fallback = self._fixed().at(0.0)
+        self.supervisor.auto_arm = bool(self.p['auto_arm'])
         if names:
             self.get_logger().info('parameters changed: ' + ', '.join(
                 f'{n}={self.p[n]!r}' for n in sorted(names)))
@@ -335,80 +338,89 @@ class AttitudeControllerNode(Node):
         return FixedReference(self.p['pitch_setpoint_deg'] * DEG, self.p['yaw_setpoint_deg'] * DEG,
                               self.p['track_yaw'])
 
-    def reference_at(self, t: float) -> Reference:
+    def reference_at(self, t: float, yaw_origin: float = 0.0) -> Reference:
         src = self.p['reference']
         if src == 'topic':
             return self.topic_reference.at(t)
         if src == 'fixed':
             return self._fixed().at(t)
-        return RelativeYaw(self._profile, self._yaw_origin).at(t)
+        return RelativeYaw(self._profile, yaw_origin).at(t)
 
-    # -- arming --------------------------------------------------------------
-    def arm(self) -> tuple[bool, str]:
-        if self.failsafe_reason:
-            return False, f'cannot arm: failsafe active ({self.failsafe_reason})'
-        if not self.armed:
-            self.armed = True
-            self._start_pending = True
-            self.law.reset()
-            self.get_logger().info('armed')
-        return True, 'armed'
+    # -- supervision (airpulse_controller.supervisor) ------------------------
+    @property
+    def armed(self) -> bool:
+        return self.supervisor.armed
 
-    def disarm(self) -> tuple[bool, str]:
-        if self.armed:
-            self.armed = False
-            self._start_pending = False
-            self.law.reset()
-            self._last_ref = None
-            self.get_logger().info('disarmed')
-            stamp = self._last_stamp_ns if self._last_stamp_ns is not None else self._now_ns()
-            self._publish(stamp, self.law.allocator.neutral(), None, None, None)
-        return True, 'disarmed'
+    @property
+    def link_connected(self) -> bool | None:
+        return self.supervisor.link_connected
 
-    def _on_link(self, msg: LinkStatus) -> None:
-        """Board link watch: a lost board (no heartbeat) disarms the controller."""
-        was = self.link_connected
-        self.link_connected = bool(msg.connected)
-        if was and not msg.connected:
-            self.get_logger().error(f'board link lost ({msg.port}, heartbeat age {msg.heartbeat_age:.2f} s)'
-                                    + ('; disarming' if self.disarm_on_link_loss and self.armed else ''))
-            if self.disarm_on_link_loss:
-                self.disarm()
+    @property
+    def failsafe_reason(self) -> str:
+        return self.supervisor.failsafe_reason
 
-    def _on_arm(self, request, response):
-        response.success, response.message = self.arm() if request.data else self.disarm()
-        return response
-
-    # -- failsafe ------------------------------------------------------------
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _enter_failsafe(self, reason: str) -> None:
-        if not self.failsafe_reason:
-            self.failsafe_count += 1
-            self.get_logger().error(f'FAILSAFE ({reason}): neutral modulation, integrators frozen'
-                                    + (' (still armed)' if self.armed else ''))
-        elif reason != self.failsafe_reason:
-            self.get_logger().error(f'FAILSAFE reason now {reason}', throttle_duration_sec=1.0)
-        self.failsafe_reason = reason
-        self._prev_stamp_ns = None     # no integration across the gap
-        self.law.reset_derivative()
+    def _log_events(self) -> None:
+        # throttled per event key (rclpy throttles per call site, whatever the text and severity)
+        for e in self.supervisor.drain_events():
+            if e.throttle:
+                now = time.monotonic()
+                if now - self._logged.get(e.key, -1e9) < 1.0:
+                    continue
+                self._logged[e.key] = now
+            log = self.get_logger()   # one call site per severity (rclpy refuses a change at one site)
+            if e.level == 'error':
+                log.error(e.text)
+            elif e.level == 'warning':
+                log.warning(e.text)
+            else:
+                log.info(e.text)
 
-    def _leave_failsafe(self) -> None:
-        if self.failsafe_reason:
-            self.get_logger().warning(f'failsafe cleared ({self.failsafe_reason} -> fresh estimate)')
-            self.failsafe_reason = ''
+    def _emit(self, out: Output | None) -> None:
+        self._log_events()
+        if out is not None:
+            self._publish(out)
+
+    def arm(self) -> tuple[bool, str]:
+        ok, message = self.supervisor.arm(self._now_ns())
+        self._log_events()
+        return ok, message
+
+    def disarm(self, who: str = '') -> tuple[bool, str]:
+        ok, message, out = self.supervisor.disarm(self._now_ns(), who)
+        self._emit(out)
+        return ok, message
+
+    def arm_clients(self) -> list[str]:
+        """Nodes with a client of this node's ``arm`` service (a graph query)."""
+        service = self.resolve_service_name('arm')
+        found = []
+        for name, ns in self.get_node_names_and_namespaces():
+            try:
+                clients = self.get_client_names_and_types_by_node(name, ns)
+            except Exception:  # noqa: BLE001 - the node left the graph meanwhile
+                continue
+            if any(c == service for c, _ in clients):
+                found.append(ns.rstrip('/') + '/' + name)
+        return found
+
+    def _on_link(self, msg: LinkStatus) -> None:
+        self._emit(self.supervisor.on_link(self._now_ns(), bool(msg.connected), msg.port, msg.heartbeat_age))
+
+    def _on_arm(self, request, response):
+        if request.data:
+            response.success, response.message = self.arm()
+        else:
+            clients = [c for c in self.arm_clients() if not c.endswith('/flight_director')]
+            who = ('a client of the arm service (other clients than the flight director: '
+                   + ', '.join(clients) + ')') if clients else ''
+            response.success, response.message = self.disarm(who)
+        return response
 
     def _on_timer(self) -> None:
-        now = self._now_ns()
-        if self._last_rx_ns is None:
-            if self.failsafe_reason != 'no estimate':
-                self._enter_failsafe('no estimate')
-            self._publish(now, self.law.allocator.neutral(), None, None, None)
-            return
-        if now - self._last_rx_ns > self.timeout_ns:
-            self._enter_failsafe('stale')
-            self._publish(now, self.law.allocator.neutral(), None, None, None)
+        self._emit(self.supervisor.tick(self._now_ns()))
 
     # -- estimates -----------------------------------------------------------
     def _on_setpoint(self, msg: AttitudeSetpoint) -> None:
@@ -417,51 +429,24 @@ class AttitudeControllerNode(Node):
         except ValueError as exc:
             self.get_logger().warning(f'attitude/setpoint ignored: {exc}', throttle_duration_sec=1.0)
 
-    def _on_attitude(self, msg: AttitudeEstimate) -> None:
-        self.estimates_received += 1
-        stamp_ns = stamp_to_ns(msg.header.stamp)
-        self._last_rx_ns = stamp_ns if self._last_rx_ns is None else max(self._last_rx_ns, stamp_ns)
-        pitch_meas = float(getattr(msg, self.p['pitch_feedback']))
-        yaw_meas = heading_from_euler(float(msg.roll), float(msg.pitch), float(msg.yaw))
-        if not (math.isfinite(pitch_meas) and math.isfinite(yaw_meas)):
-            self._enter_failsafe('non-finite')
-            self._publish(stamp_ns, self.law.allocator.neutral(), None, None, None)
-            return
-        self._last_feedback = (pitch_meas, yaw_meas)
-        if self._now_ns() - stamp_ns > self.timeout_ns:
-            self._enter_failsafe('stale')
-            self._publish(stamp_ns, self.law.allocator.neutral(), None, None, None)
-            return
-        self._last_stamp_ns = stamp_ns
-        self._leave_failsafe()
-
-        if not self.armed and self.p['auto_arm'] and not self._auto_arm_used:
-            self._auto_arm_used = True
-            self.arm()
-        if not self.armed:
-            self._prev_stamp_ns = stamp_ns
-            self._publish(stamp_ns, self.law.allocator.neutral(), None, None, None)
-            return
-        if self._start_pending:
-            self._start_pending = False
-            self._t0_ns = stamp_ns
-            self._yaw_origin = yaw_meas
-            self._prev_stamp_ns = None
-        dt = 0.0 if self._prev_stamp_ns is None else (stamp_ns - self._prev_stamp_ns) * 1e-9
-        self._prev_stamp_ns = stamp_ns
-        ref = self.reference_at((stamp_ns - self._t0_ns) * 1e-9)
-        step = self.law.step(ref.pitch, pitch_meas, ref.yaw, yaw_meas, dt, track_yaw=ref.track_yaw)
-        self._publish(stamp_ns, step.command, ref, step.pitch, step.yaw)
+    def _on_attitude(self, msg: AttitudeEstimate, gid: bytes | None = None) -> None:
+        trusted, who = self.estimator_gate.check(gid)
+        heading = heading_from_euler(float(msg.roll), float(msg.pitch), float(msg.yaw))
+        self._emit(self.supervisor.on_estimate(
+            stamp_to_ns(msg.header.stamp), self._now_ns(), float(getattr(msg, self.p['pitch_feedback'])),
+            heading, trusted=trusted, source=who))
 
     # -- output --------------------------------------------------------------
-    def _publish(self, stamp_ns: int, cmd: WingCommand, ref: Reference | None, pitch, yaw) -> None:
-        stamp = ns_to_stamp(max(stamp_ns, 0))
+    def _publish(self, out: Output) -> None:
+        cmd, ref, pitch, yaw = out.command, out.reference, out.pitch, out.yaw
+        sv = self.supervisor
+        stamp = ns_to_stamp(max(out.stamp_ns, 0))
         m = Modulation()
         m.header.stamp = stamp
         m.header.frame_id = 'base_link'
         m.source_stamp = stamp
         m.channel = int(cmd.channel)
-        m.armed = self.armed
+        m.armed = out.armed
         m.delta_s, m.delta_d, m.a_s, m.a_d = cmd.delta_s, cmd.delta_d, cmd.a_s, cmd.a_d
         m.delta_left, m.delta_right = cmd.delta_left, cmd.delta_right
         m.a_left, m.a_right = cmd.a_left, cmd.a_right
@@ -471,11 +456,11 @@ class AttitudeControllerNode(Node):
         s = ControllerStatus()
         s.header.stamp = stamp
         s.header.frame_id = 'base_link'
-        s.armed = self.armed
-        s.failsafe = bool(self.failsafe_reason)
-        s.failsafe_reason = self.failsafe_reason
+        s.armed = out.armed
+        s.failsafe = bool(sv.failsafe_reason)
+        s.failsafe_reason = sv.failsafe_reason
         s.channel = int(cmd.channel)
-        s.pitch_feedback, s.yaw_feedback = self._last_feedback
+        s.pitch_feedback, s.yaw_feedback = sv.last_feedback
         if ref is not None:
             self._last_ref = ref
         ref = ref or self._last_ref
@@ -490,8 +475,8 @@ class AttitudeControllerNode(Node):
             s.yaw_error, s.yaw_virtual = yaw.error, yaw.nu
         s.pitch_command, s.pitch_saturated = cmd.pitch_command, cmd.pitch_saturated
         s.yaw_command, s.yaw_saturated = cmd.yaw_command, cmd.yaw_saturated
-        s.estimates_received = self.estimates_received
-        s.failsafe_count = self.failsafe_count
+        s.estimates_received = sv.estimates_received
+        s.failsafe_count = sv.failsafe_count
         self.status_pub.publish(s)
 
 

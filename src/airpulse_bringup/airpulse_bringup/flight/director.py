@@ -44,6 +44,7 @@ ARM_SERVICE = 'arm'
 EXIT_NODE_DIED = 3
 EXIT_LINK_LOST = 4
 EXIT_NO_BOARD = 5
+EXIT_DISARMED_ELSEWHERE = 6
 EXIT_INTERRUPTED = 130
 IMU_WAIT_S = 2.0       # after the board heartbeat, for its IMU frames (the bridge's imu_timeout is 0.5 s)
 RECORDER_WAIT_S = 10.0  # for the recorder's subscriptions to every flight topic before arming
@@ -148,6 +149,21 @@ def _director_class():
                 return False, 'no answer from the arm service'
             result = future.result()
             return bool(result.success), result.message
+
+        def arm_clients(self) -> list[str]:
+            """Nodes other than this one with a client of the controller's ``arm`` service."""
+            service = self.resolve_service_name(ARM_SERVICE)
+            found = []
+            for name, ns in self.get_node_names_and_namespaces():
+                if name == self.get_name() and ns == self.get_namespace():
+                    continue
+                try:
+                    clients = self.get_client_names_and_types_by_node(name, ns)
+                except Exception:  # noqa: BLE001 - the node left the graph meanwhile
+                    continue
+                if any(c == service for c, _ in clients):
+                    found.append(ns.rstrip('/') + '/' + name)
+            return found
 
         def missing_nodes(self, names: list[str]) -> list[str]:
             present = set(self.get_node_names())
@@ -514,6 +530,7 @@ class Flight:
         print(f'armed ({message or "ok"}); flying for {self.args.duration:.0f} s', flush=True)
         progress = Progress(self.args.duration)
         start = time.monotonic()
+        seen_armed = False
         try:
             while (t := time.monotonic() - start) < self.args.duration:
                 self._check_alive()
@@ -522,6 +539,11 @@ class Flight:
                     raise FlightError('board link lost (no heartbeat); controller disarmed, flight stopped',
                                       EXIT_LINK_LOST)
                 progress.update(t, self.director)
+                st = self.director.status
+                if st is not None and st.armed:
+                    seen_armed = True
+                elif st is not None and seen_armed:
+                    self._disarmed_elsewhere()
                 time.sleep(0.1)
         finally:
             progress.close()
@@ -529,6 +551,18 @@ class Flight:
         print(f'disarmed after {time.monotonic() - start:.1f} s' + ('' if ok else f' ({message})'),
               flush=True)
         return 0
+
+    def _disarmed_elsewhere(self):
+        """The controller reports disarmed and this director did not ask: the flight ends, naming who."""
+        # a lost board disarms the controller itself: that is the link-lost exit, reported as such
+        _wait(lambda: self.director.link_lost, 0.5)
+        if self.director.link_lost:
+            raise FlightError('board link lost (no heartbeat); controller disarmed, flight stopped',
+                              EXIT_LINK_LOST)
+        others = self.director.arm_clients()
+        who = ('by ' + ', '.join(others)) if others else 'by a node no longer on the graph'
+        raise FlightError(f'the controller was disarmed {who} (arm service clients other than the flight '
+                          'director); flight stopped', EXIT_DISARMED_ELSEWHERE)
 
     def _shutdown(self):
         if self.graph is None:
