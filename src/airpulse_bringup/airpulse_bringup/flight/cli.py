@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'phase-average': ('airpulse_bringup.analysis.phase_average:main',
                       'wingbeat phase-averaged waveform of a topic'),
     'identify': ('airpulse_bringup.analysis.identify:main', 'closed-loop continuous-time OE identification'),
+    'compare': ('airpulse_bringup.analysis.compare:main', 'a simulated flight against a real one (twin fit)'),
     'bench': ('airpulse_bringup.benches.bench:main', 'benchmarks (`airpulse bench list`)'),
 }
 

@@ -305,6 +305,9 @@ def sim_main(argv: list[str]) -> int:
     p.add_argument('--port', default=None,
                    help='use a separately started sim_board at this URL instead of starting one '
                         '(the swap a real board makes: only the port changes)')
+    p.add_argument('--reference-from', type=Path, default=None, metavar='LOG',
+                   help="fly the pitch reference of a real flight (legacy CSV or bag), released at the "
+                        "log's initial attitude; channel and gains by --channel/--set (flight/replay.py)")
     _add_common(p)
     args = p.parse_args(argv)
     return fly_graph(args, simulated=True, port=args.port)
@@ -345,6 +348,19 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
     overrides['recorder']['bag'] = str(bag)
     for node in REALTIME_NODES:
         overrides[node]['realtime.enabled'] = not getattr(args, 'no_realtime', False)
+    if getattr(args, 'reference_from', None) is not None:
+        from airpulse_bringup.analysis.errors import AnalysisError
+        from airpulse_bringup.flight.replay import reference_from_log
+
+        try:
+            replay = reference_from_log(args.reference_from)
+        except AnalysisError as exc:
+            print(f'airpulse sim: --reference-from: {exc}', file=sys.stderr)
+            return 2
+        for node, params in replay.overrides().items():
+            overrides[node].update(params)
+        print(f'  reference from {replay.source}: {len(replay.step_times)} steps over '
+              f'{replay.duration_s:.1f} s, released at pitch {replay.initial_pitch_deg:.1f} deg', flush=True)
     for node, params in _parse_sets(args.set).items():
         overrides[node].update(params)
     params_files = [config_file('sim' if simulated else 'esp32'), *args.params_file,
