@@ -41,7 +41,8 @@ class Rig:
         self.ctx = ctx
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         self.node = ctx.add_node(StarCpgNode(context=ctx.context, parameter_overrides=overrides))
-        self.probe = ctx.create_node('probe')
+        # the graph's controller by name: star_cpg follows no other node's modulation
+        self.probe = ctx.create_node('attitude_controller')
         self.pub = self.probe.create_publisher(Modulation, 'control/modulation', COMMAND_QOS)
         self.cmds: list[ServoCommand] = []
         self.states: list[CpgState] = []
@@ -72,9 +73,7 @@ class Rig:
         ``period`` s or later, while spinning; then wait until the node's command and state for the
         last one have arrived (an event, not a sleep).
 
-        Counted, not timed: in slaved mode each message is one servo step of rhythm, however late it
-        is handled on a loaded machine. Returns the
-        ``source_stamp`` of the first and of the last message sent.
+        Returns the ``source_stamp`` of the first and of the last message sent.
         """
         deadline = time.monotonic() + (timeout if timeout is not None else 10.0 + 5.0 * count * period)
         first = last = None
@@ -143,18 +142,19 @@ def test_modulation_step_gives_per_wing_delta_and_a_at_the_servo_output(ros_cont
     assert not s.modulation_stale and not s.a_clamped
     # ... and what the servos get. Pair each command with the state of the same step (same stamp):
     # angle + zeta sin(omega) = delta exactly (y = delta - zeta sin(omega)); the STAR timing from
-    # the same samples: slaved, each modulation advances the rhythm by exactly one servo period h
-    # (the modulation stream's sample clock, not host scheduling: a late callback on a loaded machine
-    # changes nothing), so per step the invariant 0.5 omega - A sin(omega) advances by exactly
-    # pi f h (paper appendix Eq. cos_integrated; extended law); and the time the wing spends moving
-    # down, from the servo angle alone over that rhythm time (sequence number x h).
+    # the same samples: each step advances the rhythm by the node-clock time since the previous step
+    # (its stamp), so per step the invariant 0.5 omega - A sin(omega) advances by exactly pi f dt
+    # (paper appendix Eq. cos_integrated; extended law); and the time the wing spends moving down,
+    # from the servo angle alone over that rhythm time.
     by_stamp = {stamp_to_ns(st.header.stamp): st for st in rig.states}
     pairs = [(c, by_stamp[stamp_to_ns(c.header.stamp)]) for c in cmds
              if stamp_to_ns(c.header.stamp) in by_stamp]
     assert len(pairs) == len(cmds)                                   # a state for every command
     seq = np.array([c.sequence for c, _ in pairs])
     assert np.all(np.diff(seq) == 1)
-    tau = (seq - seq[0]) * H
+    stamps = np.array([stamp_to_ns(c.header.stamp) for c, _ in pairs], dtype=np.int64)
+    dt = np.minimum(np.diff(stamps) * 1e-9, max(4 * H, 0.02))       # the node's clamp of a stall
+    tau = np.concatenate([[0.0], np.cumsum(dt)])
     f = np.array([st.frequency for _, st in pairs])
     for wing, (delta, a) in enumerate(((0.10, 0.25), (-0.05, -0.15))):
         ang = np.array([c.angle[wing] for c, _ in pairs])
@@ -163,7 +163,7 @@ def test_modulation_step_gives_per_wing_delta_and_a_at_the_servo_output(ros_cont
         assert np.allclose(ang + ZETA * np.sin(w), delta, atol=1e-9)
         assert np.allclose(a_applied, a, atol=1e-7)                  # settled
         invariant = 0.5 * w - a_applied * np.sin(w)
-        assert np.allclose(np.diff(invariant), math.pi * f[1:] * H, rtol=1e-9, atol=1e-9)
+        assert np.allclose(np.diff(invariant), math.pi * f[1:] * dt, rtol=1e-9, atol=1e-9)
         # half-stroke durations (paper Methods (ii)): T_down / T = 0.5 - 2A/pi. Reversals located to
         # well under a step (quartic through 5 samples), whole cycles top to top.
         tops, bottoms = stroke_extremes(tau, ang)
@@ -178,12 +178,14 @@ def test_modulation_step_gives_per_wing_delta_and_a_at_the_servo_output(ros_cont
     for c in cmds[-20:]:
         assert c.pulse_us[0] == round(LEFT_DEFAULT.neutral_us + LEFT_DEFAULT.us_per_rad * c.angle[0])
         assert c.pulse_us[1] == round(RIGHT_DEFAULT.neutral_us - RIGHT_DEFAULT.us_per_rad * c.angle[1])
-    # slaved: one command per modulation, each carrying that message's source_stamp: every message
-    # of the window reflected once, in order (no backup-timer steps while the stream is fresh)
+    # slaved: a command per modulation, carrying that message's source_stamp: every message of the
+    # window reflected, in order (a backup step, when this process stalled > 2.5 periods, repeats
+    # the latest one)
     seq = [c.sequence for c in cmds]
     assert np.all(np.diff(seq) == 1)
     src = np.array([stamp_to_ns(c.source_stamp) for c in cmds])
-    assert src.tolist() == list(range(src_first, src_last + 1))
+    assert np.all(np.diff(src) >= 0)
+    assert sorted(set(src.tolist())) == list(range(src_first, src_last + 1))
 
 
 def test_stale_modulation_falls_back_to_nominal_within_timeout(ros_context):
@@ -222,7 +224,7 @@ def test_stale_fallback_is_logged(ros_graph):
     g = ros_graph
     proc = g.start('star_cpg', '-p', 'modulation_timeout:=0.1', '-p', 'mode:=timer')
     assert g.wait_for_subscribers('control/modulation', timeout=20.0)
-    pub = g.node.create_publisher(Modulation, 'control/modulation', COMMAND_QOS)
+    pub = g.create_node('attitude_controller').create_publisher(Modulation, 'control/modulation', COMMAND_QOS)
     states = g.collect('cpg/state', CpgState, COMMAND_QOS)
     assert g.spin_until(lambda: pub.get_subscription_count() >= 1, 10.0)
     m = Modulation(armed=True, amplitude=ZETA, frequency=F)
@@ -247,13 +249,14 @@ def test_disarmed_parks_the_wings_and_arming_ramps_up(ros_context):
     assert rig.cmds[-1].armed
     flapping = np.array([c.angle[0] for c in rig.cmds[-40:]])
     assert np.ptp(flapping) > ZETA
-    # amplitude ramped up from zero after arming (rate limit 180 deg/s), not a jump: slaved, one
-    # servo period h per modulation
+    # amplitude ramped up from zero after arming (rate limit 180 deg/s), not a jump: pi rad/s times
+    # the node-clock time of each step
     k = next(i for i, s in enumerate(rig.states) if s.armed)
     assert k > 0
     ramp = np.array([s.amplitude for s in rig.states[k - 1:k + 6]])
+    t = np.array([stamp_to_ns(s.header.stamp) for s in rig.states[k - 1:k + 6]]) * 1e-9
     assert ramp[0] == 0.0 and 0.0 < ramp[1] < 0.2 * ZETA
-    assert np.allclose(np.diff(ramp), math.pi * H, rtol=1e-9)
+    assert np.allclose(np.diff(ramp), math.pi * np.minimum(np.diff(t), 0.04), rtol=1e-3)
     disarm_src, _ = rig.pump(30, armed=False)
     # from the step of the first disarming message on (backup steps included): parked
     k = next(i for i, c in enumerate(rig.cmds) if stamp_to_ns(c.source_stamp) >= disarm_src)
@@ -338,3 +341,61 @@ def test_bad_parameter_refused_at_startup(ros_graph):
     proc = ros_graph.start('star_cpg', '-p', 'servo_left.min_us:=1500.0', '-p', 'servo_left.max_us:=1000.0')
     assert proc.wait(timeout=30) == 2
     assert 'servo_left' in ros_graph.output(proc)
+
+
+def _wingbeat_hz(states) -> float:
+    """Wingbeat frequency from the node's own steps: phase advanced over node-clock time."""
+    t = np.array([stamp_to_ns(s.header.stamp) for s in states]) * 1e-9
+    w = np.array([s.phase_left for s in states])
+    return float((w[-1] - w[0]) / (2.0 * math.pi * (t[-1] - t[0])))
+
+
+def _pump_for(rig, seconds: float, period: float, publish) -> None:
+    """Call ``publish()`` every ``period`` s of this process's clock while spinning, for ``seconds``."""
+    end = time.monotonic() + seconds
+    next_pub = 0.0
+    while time.monotonic() < end:
+        if time.monotonic() >= next_pub:
+            publish()
+            next_pub = time.monotonic() + period
+        rig.ctx.executor.spin_once(timeout_sec=0.002)
+
+
+def test_failsafe_rate_modulation_keeps_the_nominal_wingbeat(ros_context):
+    """Fault: the controller in failsafe publishes neutral modulation at 20 Hz. The CPG used to advance
+    one servo period per message: the wings beat at a fifth of the nominal 3.25 Hz."""
+    rig = Rig(ros_context, **NO_STALE)
+    rig.pump(50)                                           # armed at 100 Hz: amplitude ramped up
+    n0 = len(rig.states)
+    _pump_for(rig, 2.5, 0.05, rig.modulation)              # 20 Hz
+    states = [s for s in rig.states[n0:] if s.armed]
+    assert _wingbeat_hz(states) == pytest.approx(F, rel=0.01)
+    assert len(states) > 60                                # backup steps fill the 50 ms gaps
+    assert not states[-1].modulation_stale
+
+
+def test_other_publishers_on_modulation_are_ignored(ros_context):
+    """Attack: a foreign node publishes control/modulation at ~300 Hz (A = 0.4, 8 Hz) beside the
+    controller's 100 Hz. It used to be followed, and to add one servo period per message."""
+    rig = Rig(ros_context, **NO_STALE)
+    rig.pump(50)
+    rogue = ros_context.create_node('rogue')
+    pub = rogue.create_publisher(Modulation, 'control/modulation', COMMAND_QOS)
+    assert ros_context.spin_until(lambda: pub.get_subscription_count() >= 1, 10.0)
+    bad = Modulation(armed=True, a_left=0.4, a_right=-0.4, delta_left=0.3, amplitude=ZETA, frequency=8.0)
+    n0 = len(rig.states)
+    ticks = [0]
+
+    def both():
+        ticks[0] += 1
+        for _ in range(3):
+            pub.publish(bad)
+        rig.modulation()
+    _pump_for(rig, 2.0, 0.01, both)
+    states = [s for s in rig.states[n0:] if s.armed]
+    assert _wingbeat_hz(states) == pytest.approx(F, rel=0.01)
+    assert rig.node.foreign_messages >= 100
+    assert all(s.frequency == pytest.approx(F) and abs(s.a_left) < 1e-12 and abs(s.delta_left) < 1e-12
+               for s in states)
+    assert len(states) <= 1.3 * ticks[0]                   # a step per controller message (+ backups)
+    assert '/rogue' in rig.node.controller_gate.reported

@@ -49,7 +49,7 @@ def _publisher(rate_hz: float) -> int:
     from airpulse_ros import COMMAND_QOS, ns_to_stamp
 
     rclpy.init()
-    node = rclpy.create_node('bench_modulation')
+    node = rclpy.create_node('attitude_controller')   # stands in for it: star_cpg follows no other node
     pub = node.create_publisher(Modulation, 'control/modulation', COMMAND_QOS)
 
     def tick():

@@ -21,19 +21,25 @@ Topics
 Modes (``mode``, read-only)
 - ``slaved`` (default): one servo step per received modulation message, computed and published in
   its callback: the lowest modulation-to-servo latency, and the board's single 100 Hz loop
-  (estimator, controller, CPG in one tick). Each message advances the rhythm by exactly one servo
-  period 1/``servo_rate_hz``, which must therefore equal the modulation (IMU) rate: the rhythm
-  follows the sample clock the modulation stream carries, not host scheduling. While the stream
-  is stale or disarmed, a backup timer at ``min(servo_rate_hz, 200)`` Hz steps instead (by node-clock
-  time, below) when no message came for 2.5 periods, so the wings never freeze mid-stroke, and
-  runs the stale fallback.
+  (estimator, controller, CPG in one tick). While no modulation came for 2.5 servo periods (a
+  stale or slow stream: the controller's failsafe publishes neutral modulation at 20 Hz; or
+  disarmed), a backup timer at ``min(servo_rate_hz, 200)`` Hz steps instead, so the wings never
+  freeze mid-stroke, and runs the stale fallback.
 - ``timer``: own timer at ``servo_rate_hz``, one step per tick using the latest modulation (adds up
   to one servo period of latency).
 
-Timer mode and the backup timer advance the rhythm by the node-clock time since the previous step, clamped
-to [0.25 servo periods, max(4 servo periods, 20 ms)]: late or missed ticks (a loaded machine) do
-not slow the rhythm, and the exact phase integration of :class:`airpulse_cpg.star.StarOscillator`
-makes the step size free.
+Rhythm time (docs/architecture.md, "Time"): every step, whatever triggered it, advances the rhythm
+by the node-clock time since the previous step, clamped to [0, max(4 servo periods, 20 ms)]: the
+wingbeat runs at the commanded frequency whatever the modulation rate (one message per IMU sample,
+20 Hz in the controller's failsafe, extra publishers), never at the count of messages; late or
+missed ticks (a loaded machine) do not slow it, and the exact phase integration of
+:class:`airpulse_cpg.star.StarOscillator` makes the step size free. Under ``use_sim_time`` the node
+clock is the simulator's (lockstep: exactly the simulated time per IMU sample).
+
+Publisher identity: only the graph's ``attitude_controller`` (parameter ``controller_node``) is
+followed on ``control/modulation`` (the publisher GID of each message against that node's endpoint,
+:mod:`airpulse_ros.identity`); any other publisher is reported once by name, counted
+(``foreign_messages``) and ignored.
 
 Fallbacks
 - Stale: no valid modulation for ``modulation_timeout`` (0.2 s; node clock against the receive
@@ -57,6 +63,7 @@ from airpulse_cpg.servo import LEFT_DEFAULT, RIGHT_DEFAULT, ServoCalibration
 from airpulse_cpg.star import A_MAX_DEFAULT, StarCpg
 from airpulse_msgs.msg import CpgState, Modulation, ServoCommand
 from airpulse_ros import COMMAND_QOS, ns_to_stamp, run_node, stamp_to_ns
+from airpulse_ros.identity import PublisherGate, create_identified_subscription
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
 from airpulse_ros.realtime import declare_realtime
 
@@ -110,6 +117,8 @@ def parameter_table() -> list[Param]:
               low=0.0, high=80.0),
         Param('nominal_delta_deg', 0.0, 'nominal stroke offset delta_0 [deg]', low=-30.0, high=30.0),
         Param('nominal_a', 0.0, 'nominal STAR parameter A_0 [-]', low=-0.45, high=0.45),
+        Param('controller_node', 'attitude_controller', 'the only node whose control/modulation is '
+              'followed (publisher identity)', read_only=True),
         Param('park_angle_deg', 0.0, 'stroke angle of both wings when parked (disarmed) [deg]',
               low=-60.0, high=60.0, read_only=True),
         *_servo_params('left', LEFT_DEFAULT),
@@ -165,7 +174,10 @@ class StarCpgNode(Node):
 
         self.servo_pub = self.create_publisher(ServoCommand, 'servo/command', COMMAND_QOS)
         self.state_pub = self.create_publisher(CpgState, 'cpg/state', COMMAND_QOS)
-        self.create_subscription(Modulation, 'control/modulation', self._on_modulation, COMMAND_QOS)
+        self.foreign_messages = 0
+        self.controller_gate = PublisherGate(self, 'control/modulation', p['controller_node'])
+        create_identified_subscription(self, Modulation, 'control/modulation', self._on_modulation,
+                                       COMMAND_QOS)
         timer_hz = self.rate_hz if self.mode == 'timer' else min(self.rate_hz, 200.0)
         self.timer = self.create_timer(1.0 / timer_hz, self._on_timer)
         self.get_logger().info(
@@ -198,7 +210,14 @@ class StarCpgNode(Node):
                 return f'amplitude = {m.amplitude!r} rad outside [0, pi/2]'
         return None
 
-    def _on_modulation(self, msg: Modulation) -> None:
+    def _on_modulation(self, msg: Modulation, gid: bytes | None = None) -> None:
+        trusted, who = self.controller_gate.check(gid)
+        if not trusted:
+            self.foreign_messages += 1
+            if self.controller_gate.first_report(who):
+                self.get_logger().error(f'control/modulation from {who} ignored: not the graph\'s '
+                                        f'{self.p["controller_node"]}')
+            return
         problem = self._valid(msg)
         if problem is not None:
             self.bad_messages += 1
@@ -219,9 +238,9 @@ class StarCpgNode(Node):
             self.cpg.set(delta_left=msg.delta_left, delta_right=msg.delta_right, a_left=msg.a_left,
                          a_right=msg.a_right, amplitude_rad=msg.amplitude, frequency_hz=msg.frequency)
         if self.mode == 'slaved':
-            # one fixed servo period per modulation, as the board's single 100 Hz loop: the
-            # rhythm follows the IMU sample clock the modulation carries, not host scheduling
-            self._step(now, self._h)
+            # one servo step per modulation (the board's single loop); the rhythm advances by the
+            # clock, not by the message count
+            self._step(now, self._measured_dt(now))
 
     def _set_armed(self, armed: bool) -> None:
         if armed and not self.armed:
@@ -249,8 +268,8 @@ class StarCpgNode(Node):
             return self._h
         dt = (now - self._last_step_ns) * 1e-9
         if not math.isfinite(dt) or dt <= 0.0:
-            return self._h
-        return min(max(dt, 0.25 * self._h), max(4.0 * self._h, 0.02))
+            return 0.0        # two steps at one clock reading (or the clock went back): no rhythm time
+        return min(dt, max(4.0 * self._h, 0.02))
 
     def _on_timer(self) -> None:
         now = self._now_ns()
@@ -267,10 +286,10 @@ class StarCpgNode(Node):
                 self._apply_nominal()
         if self.mode == 'timer':
             self._step(now, self._measured_dt(now))
-        elif self.stale or not self.armed:
-            # no modulation stream to follow: keep the rhythm (or the parked wings) going
-            if self._last_step_ns is None or now - self._last_step_ns > 2.5 * self._h * 1e9:
-                self._step(now, self._measured_dt(now))
+        elif self._last_step_ns is None or now - self._last_step_ns > 2.5 * self._h * 1e9:
+            # no modulation for 2.5 periods (stale, slow or disarmed): keep the rhythm (or the parked
+            # wings) going
+            self._step(now, self._measured_dt(now))
 
     # -- output -------------------------------------------------------------------------------------
     def _step(self, now: int, dt: float) -> None:
