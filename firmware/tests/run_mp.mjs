@@ -31,6 +31,9 @@ const mp = await loadMicroPython({
   stderr: (l) => process.stderr.write(l + "\n"),
 });
 
+// the process's CPU time [us] for benchmarks (a loaded machine stretches wall-clock ticks, not this)
+mp.registerJsModule("jscpu", { cpu_us: () => { const u = process.cpuUsage(); return u.user + u.system; } });
+
 function copyTree(src, dst) {
   try { mp.FS.mkdir(dst); } catch (e) { /* exists */ }
   for (const name of fs.readdirSync(src)) {

@@ -15,6 +15,8 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     'cpg': ('airpulse_cpg.bench:main', 'servo/command timing jitter at 100 Hz and 1 kHz'),
     'plant': ('airpulse_bringup.benches.plant:main', 'simulated-board plant speed vs real time'),
     'recorder': ('airpulse_bringup.benches.recorder:main', 'recorder sustained rate with the IMU at 1 kHz'),
+    'firmware': ('airpulse_bringup.benches.firmware:main',
+                 'board firmware core per-cycle cost, MicroPython VM vs CPython; the ESP32-S3 budget'),
     'latency': ('airpulse_bringup.benches.latency:main',
                 'IMU-in to SERVO_CMD-out latency, both process models'),
 }
