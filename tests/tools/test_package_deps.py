@@ -94,8 +94,12 @@ def interface_dependencies(pkg: str) -> dict[str, Path]:
     return found
 
 
+#: importable packages a package installs from outside its folder (setup.py package_dir)
+BUNDLED = {'airpulse_bridge': {'airpulse_fw'}}
+
+
 def own_modules(pkg: str) -> set[str]:
-    return {p.parent.name for p in (SRC / pkg).glob('*/__init__.py')}
+    return {p.parent.name for p in (SRC / pkg).glob('*/__init__.py')} | BUNDLED.get(pkg, set())
 
 
 def required_keys(pkg: str) -> dict[str, str]:
