@@ -21,6 +21,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-rich</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-foxglove-websocket-pip</exec_depend>
+  <exec_depend>python3-websockets</exec_depend>
 
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>

@@ -2,11 +2,13 @@
 
 Real rclpy/DDS: the node runs as its own process (as ``ros2 run`` would) on an
 isolated domain; the test process publishes on the same domain and talks the
-Foxglove WebSocket protocol v1 (subprotocol ``foxglove.sdk.v1``, the SDK's name for
-``foxglove.websocket.v1``) with the
-``websockets`` package: it must receive channel advertisements (encoding cdr,
-schema encoding ros2msg, the full definition) for the graph's topics, and the
-published messages (CDR bytes, decoded back here) after subscribing.
+Foxglove WebSocket protocol v1 with the ``websockets`` package, once under each
+subprotocol name (``foxglove.websocket.v1``: Foxglove Studio, ``@foxglove/ws-protocol``,
+older Lichtblick; ``foxglove.sdk.v1``: the Foxglove app, newer Lichtblick): it must
+receive ServerInfo (time capability, ROS_DISTRO), channel advertisements (encoding
+cdr, schema encoding ros2msg, the full definition) for the graph's topics, time
+messages, and the published messages (CDR bytes, decoded back here) after
+subscribing.
 """
 
 from __future__ import annotations
@@ -26,10 +28,8 @@ from websockets.sync.client import connect
 from airpulse_msgs.msg import AttitudeEstimate, ControllerStatus, LinkStatus, Modulation, PowerStatus
 from airpulse_ros import SENSOR_QOS, STATE_QOS
 
-# The Foxglove WebSocket protocol v1 (ws-protocol spec). foxglove-sdk 0.30 negotiates it under the
-# subprotocol name 'foxglove.sdk.v1' and refuses a client offering only the older name
-# 'foxglove.websocket.v1' (HTTP 400), so the client offers both, as the Foxglove app does.
-SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']
+# The Foxglove WebSocket protocol v1 (ws-protocol spec) under its two subprotocol names.
+SUBPROTOCOLS = ['foxglove.websocket.v1', 'foxglove.sdk.v1']
 
 
 def free_port() -> int:
@@ -65,6 +65,7 @@ class Pump:
         self.g, self.ws, self.publish = g, ws, publish
         self.channels: dict[str, dict] = {}
         self.binary: list[bytes] = []
+        self.times: list[int] = []
         self.server_info = None
         self.other: list[dict] = []
         self._next_pub = 0.0
@@ -80,7 +81,10 @@ class Pump:
         except TimeoutError:
             return
         if isinstance(frame, bytes):
-            self.binary.append(frame)
+            if frame[0] == 0x02:   # Time: opcode, u64 ns
+                self.times.append(struct.unpack_from('<Q', frame, 1)[0])
+            else:
+                self.binary.append(frame)
             return
         msg = json.loads(frame)
         if msg.get('op') == 'serverInfo':
@@ -104,7 +108,8 @@ class Pump:
         return bool(predicate())
 
 
-def test_advertises_graph_topics_and_relays_messages(ros_graph):
+@pytest.mark.parametrize('subprotocol', SUBPROTOCOLS)
+def test_advertises_graph_topics_and_relays_messages(ros_graph, subprotocol):
     g = ros_graph
     port = free_port()
     proc = g.start('ground_station', '-p', f'port:={port}', '-p', 'discovery_period:=0.2',
@@ -138,13 +143,19 @@ def test_advertises_graph_topics_and_relays_messages(ros_graph):
     link_pub.publish(link)   # latched: published once, before the relay subscribes
 
     wait_listening(port, proc)
-    with connect(f'ws://127.0.0.1:{port}', subprotocols=SUBPROTOCOLS, open_timeout=5.0) as ws:
-        assert ws.subprotocol in SUBPROTOCOLS
+    with connect(f'ws://127.0.0.1:{port}', subprotocols=[subprotocol], open_timeout=5.0) as ws:
+        assert ws.subprotocol == subprotocol
         pump = Pump(g, ws, publish)
         wanted = {'/imu/data_raw', '/board/link', '/board/power'}
         assert pump.until(lambda: wanted <= set(pump.channels), 20.0), (
             f'advertised {sorted(pump.channels)}\n{g.output(proc)}')
         assert pump.server_info is not None and pump.server_info['name']
+        assert 'time' in pump.server_info['capabilities']
+        assert pump.server_info['metadata']['ROS_DISTRO'] == 'kilted'
+        # time messages: the node clock (wall time here: no use_sim_time), advancing
+        assert pump.until(lambda: len(pump.times) >= 3, 10.0), pump.times
+        assert pump.times == sorted(pump.times) and pump.times[-1] > pump.times[0]
+        assert abs(pump.times[-1] - time.time_ns()) < 5 * 10**9
 
         types = {'/imu/data_raw': 'sensor_msgs/msg/Imu', '/board/link': 'airpulse_msgs/msg/LinkStatus',
                  '/board/power': 'airpulse_msgs/msg/PowerStatus'}
@@ -174,13 +185,7 @@ def test_advertises_graph_topics_and_relays_messages(ros_graph):
         classes = {'/imu/data_raw': Imu, '/board/link': LinkStatus, '/board/power': PowerStatus}
 
         def decode_new():
-            # foxglove-sdk 0.30 can advertise a channel a moment before it accepts subscriptions to it
-            # ("Unknown channel ID" status): the client then subscribes again.
-            while pump.other:
-                msg = pump.other.pop(0)
-                if msg.get('op') == 'status' and 'Unknown channel' in msg.get('message', ''):
-                    cid = int(msg['message'].rsplit(':', 1)[1])
-                    subscribe([s for s, t in sub_ids.items() if pump.channels[t]['id'] == cid])
+            assert not [m for m in pump.other if m.get('op') == 'status'], pump.other
             while pump.binary:
                 frame = pump.binary.pop(0)
                 assert frame[0] == 0x01
@@ -247,3 +252,26 @@ def test_in_process_on_any_free_port(ros_context):
     finally:
         node.close()
         node.destroy_node()
+
+
+def test_taken_port_falls_back_to_a_free_one(ros_context):
+    """Two live views on one machine: the second finds its port taken, serves on a free one, says so."""
+    from rclpy.parameter import Parameter
+
+    from airpulse_bringup.ground.ground_station_node import GroundStationNode
+
+    with socket.socket() as taken:
+        taken.bind(('127.0.0.1', 0))
+        taken.listen(1)
+        busy = taken.getsockname()[1]
+        node = GroundStationNode(context=ros_context.context,
+                                 parameter_overrides=[Parameter('port', value=busy),
+                                                      Parameter('status_line', value=False)])
+        try:
+            assert node.port != busy and 0 < node.port < 65536
+            assert node.url == f'ws://127.0.0.1:{node.port}'
+            with connect(node.url, subprotocols=['foxglove.sdk.v1'], open_timeout=5.0) as ws:
+                assert json.loads(ws.recv(timeout=5.0))['op'] == 'serverInfo'
+        finally:
+            node.close()
+            node.destroy_node()

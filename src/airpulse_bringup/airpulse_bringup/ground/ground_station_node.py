@@ -4,17 +4,22 @@ The paper's board "telemeters every state to a ground station for logging and
 monitoring" (Methods, "Fabrication of robot components": the ESP32 supports
 "wireless communication with a custom ground control station"). Ours is:
 
-1. a Foxglove WebSocket server (``foxglove-sdk``, protocol
-   ``foxglove.websocket.v1``) bound to ``host:port`` (127.0.0.1:8765 by
-   default) that relays every topic of the graph as a channel with message
-   encoding ``cdr`` and schema encoding ``ros2msg`` (the full concatenated
-   definition from :mod:`airpulse_bringup.recording.msgdefs`), exactly as
-   ``foxglove_bridge`` does on a ROS machine. Messages come from raw
-   subscriptions (the CDR bytes are forwarded, never decoded and re-encoded);
-   topics that appear later are picked up by a periodic graph scan. The QoS of
-   each subscription adapts to the publishers (reliable only if every
-   publisher is reliable; transient-local only if every publisher is), as
-   rosbag2 does, so latched state such as ``board/link`` arrives late too.
+1. a Foxglove WebSocket server (protocol v1, both subprotocol names
+   ``foxglove.websocket.v1`` and ``foxglove.sdk.v1``: :mod:`.live_server`, on
+   ``foxglove-websocket``) bound to ``host:port`` (127.0.0.1:8765 by default;
+   a taken port falls back to any free one, and the log says which) that
+   relays every topic of the graph as a channel with message encoding ``cdr``
+   and schema encoding ``ros2msg`` (the full concatenated definition from
+   :mod:`airpulse_bringup.recording.msgdefs`), exactly as ``foxglove_bridge``
+   does on a ROS machine. Messages come from raw subscriptions (the CDR bytes
+   are forwarded, never decoded and re-encoded); topics that appear later are
+   picked up by a periodic graph scan. The QoS of each subscription adapts to
+   the publishers (reliable only if every publisher is reliable;
+   transient-local only if every publisher is), as rosbag2 does, so latched
+   state such as ``board/link`` arrives late too. Time is the graph's: the
+   node clock (simulated time when ``use_sim_time``) stamps every message and
+   is broadcast to clients every ``time_period`` (the ``time`` capability);
+   ServerInfo metadata carries ``ROS_DISTRO``.
 2. a one-line terminal status (``rich``) for people without Foxglove: link
    frame rate and error counters (``board/link``), attitude (``attitude``),
    pitch reference and RLS slow pitch (``control/status``), the modulation
@@ -28,28 +33,33 @@ a byte copy.
 from __future__ import annotations
 
 import importlib
+import logging
 import math
+import os
 import re
 import sys
-import threading
 import time
 
-import foxglove
-from foxglove.websocket import Capability
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rich.console import Console
 from rich.text import Text
 
+from airpulse_bringup.ground.live_server import DEFAULT_PORT, LiveServer
 from airpulse_ros import run_node
-from airpulse_ros.params import Param, declare_parameters, regex_problem
+from airpulse_ros.params import Param, ParameterRangeError, declare_parameters, regex_problem
 
 PARAMS = [
     Param('host', '127.0.0.1', 'address the Foxglove WebSocket server binds (loopback by default)',
           read_only=True),
-    Param('port', 8765, 'TCP port of the Foxglove WebSocket server (0: any free port)', low=0, high=65535,
+    Param('port', DEFAULT_PORT, 'TCP port of the Foxglove WebSocket server (0: any free port)', low=0,
+          high=65535, read_only=True),
+    Param('port_fallback', True, 'if the port is taken (another graph\'s live view), take any free port',
           read_only=True),
+    Param('time_period', 0.1, 'period of the time broadcast to clients (steady clock) [s]',
+          low=0.01, high=10.0, read_only=True),
     Param('include_regex', '.*', 'relay only topics whose full name matches this regex (re.search)',
           validate=regex_problem, read_only=True),
     Param('exclude_regex', '', 'never relay topics whose full name matches this regex ("" = none)',
@@ -98,57 +108,42 @@ def adapted_qos(publisher_infos) -> QoSProfile:
     )
 
 
-class _Listener:
-    """Counts Foxglove client subscriptions (called on the SDK's threads) and
-    replays latched state to a new subscriber.
-
-    A transient-local topic (``board/link``) may have published its only
-    message before any client subscribed; DDS hands it to our subscription,
-    but the WebSocket server drops a message logged while no client listens.
-    So when a client subscribes to a latched channel, its last message is
-    logged again, as a late ROS subscriber would receive it.
-    """
-
-    def __init__(self):
-        self._lock = threading.Lock()
-        self.subscriptions: dict[int, int] = {}
-        self.latched: dict[int, _Relayed] = {}   # channel id -> entry (written by the ROS thread)
-
-    def on_subscribe(self, client, channel) -> None:
-        with self._lock:
-            self.subscriptions[channel.id] = self.subscriptions.get(channel.id, 0) + 1
-        entry = self.latched.get(channel.id)
-        if entry is not None:
-            last = entry.last
-            if last is not None and entry.channel is not None:
-                entry.channel.log(last, log_time=time.time_ns())
-
-    def on_unsubscribe(self, client, channel) -> None:
-        with self._lock:
-            n = self.subscriptions.get(channel.id, 0) - 1
-            if n > 0:
-                self.subscriptions[channel.id] = n
-            else:
-                self.subscriptions.pop(channel.id, None)
-
-    def subscribed_channels(self) -> int:
-        with self._lock:
-            return len(self.subscriptions)
-
-
 class _Relayed:
     """One relayed topic: its raw subscription, Foxglove channel and counters."""
 
-    __slots__ = ('topic', 'type_name', 'channel', 'subscription', 'count', 'last', 'last_time')
+    __slots__ = ('topic', 'type_name', 'channel', 'subscription', 'count', 'last', 'last_time',
+                 'last_log_time')
 
     def __init__(self, topic: str, type_name: str):
         self.topic = topic
         self.type_name = type_name
-        self.channel = None
+        self.channel: int | None = None   # Foxglove channel id (relayed topics)
         self.subscription = None
         self.count = 0
         self.last: bytes | None = None
-        self.last_time = -math.inf
+        self.last_time = -math.inf   # monotonic, for the status line's staleness
+        self.last_log_time = 0       # graph time [ns] the last message was stamped with
+
+    def latest(self) -> tuple[int, bytes] | None:
+        last = self.last
+        return None if last is None else (self.last_log_time, last)
+
+
+class _RosLogHandler(logging.Handler):
+    """The WebSocket server's log lines (client connections, protocol errors) into the node's log."""
+
+    def __init__(self, ros_logger):
+        super().__init__(logging.INFO)
+        self._ros = ros_logger
+
+    def emit(self, record):
+        text = record.getMessage()
+        if record.levelno >= logging.ERROR:
+            self._ros.error(text)
+        elif record.levelno >= logging.WARNING:
+            self._ros.warning(text)
+        else:
+            self._ros.info(text)
 
 
 def _deg(x: float) -> str:
@@ -176,20 +171,28 @@ class GroundStationNode(Node):
             raise RuntimeError(f'ground_station needs airpulse_bringup.recording.msgdefs: {exc}') from exc
         self._definition_text = definition_text
 
-        self._fox = foxglove.Context()
-        self._listener = _Listener()
-        self._server = foxglove.start_server(
-            name='airpulse ground_station',
-            host=self.p['host'],
-            port=self.p['port'],
-            context=self._fox,
-            server_listener=self._listener,
-            capabilities=[Capability.Time],
-        )
+        log = logging.getLogger(f'airpulse.live.{id(self)}')
+        log.setLevel(logging.INFO)
+        log.propagate = False
+        log.addHandler(_RosLogHandler(self.get_logger()))
+        try:
+            self._server = LiveServer(
+                'airpulse ground_station', self.p['host'], self.p['port'],
+                metadata={'ROS_DISTRO': ros_distro(), 'use_sim_time': str(self.use_sim_time()).lower()},
+                fallback=self.p['port_fallback'], logger=log)
+        except OSError as exc:   # a host that is not ours, a taken port without fallback
+            raise ParameterRangeError(self.get_name(), 'host/port', f'{self.p["host"]}:{self.p["port"]}',
+                                      f'an address this machine can listen on ({exc.strerror})') from None
         self.port = self._server.port
+        self.url = self._server.url
+        if self.p['port'] not in (0, self.port):
+            self.get_logger().warning(f'port {self.p["port"]} is taken (another live view?); '
+                                      f'serving on port {self.port}')
         self.get_logger().info(
-            f'Foxglove WebSocket server on ws://{self.p["host"]}:{self.port} '
-            f'(open it in the Foxglove app: "Open connection" > Foxglove WebSocket)')
+            f'Foxglove WebSocket server on {self.url} (Foxglove or Lichtblick: "Open connection" > '
+            f'Foxglove WebSocket > {self.url}; subprotocols foxglove.websocket.v1 and foxglove.sdk.v1)')
+        self._time_timer = self.create_timer(self.p['time_period'], self._broadcast_time,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         self._console = Console(highlight=False, soft_wrap=True)
         self._live = None
@@ -232,28 +235,36 @@ class GroundStationNode(Node):
             entry = _Relayed(topic, type_name)
             self._classes[type_name] = cls
             if relay:
-                entry.channel = foxglove.Channel(
-                    topic,
-                    schema=foxglove.Schema(name=type_name, encoding='ros2msg', data=definition.encode()),
-                    message_encoding='cdr',
-                    context=self._fox,
-                )
+                entry.channel = self._server.add_channel(topic, 'cdr', type_name, definition, 'ros2msg')
             qos = adapted_qos(infos)
             entry.subscription = self.create_subscription(
                 cls, topic, lambda data, e=entry: self._on_raw(e, data), qos, raw=True)
             self._topics[topic] = entry
             if entry.channel is not None and qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
-                self._listener.latched[entry.channel.id()] = entry
+                self._server.set_latched(entry.channel, entry.latest)
             self.get_logger().info(
                 f'{"relaying" if relay else "watching"} {topic} [{type_name}] '
                 f'({qos.reliability.name.lower()}, {qos.durability.name.lower()})')
 
     def _on_raw(self, entry: _Relayed, data: bytes) -> None:
+        server = self._server
+        if server is None:   # closed, the executor not yet
+            return
         entry.count += 1
+        entry.last_log_time = log_time = self.get_clock().now().nanoseconds
         entry.last = data
         entry.last_time = time.monotonic()
-        if entry.channel is not None and entry.channel.has_sinks():
-            entry.channel.log(data, log_time=time.time_ns())
+        if entry.channel is not None and server.subscribed(entry.channel):
+            server.send(entry.channel, log_time, data)
+
+    def _broadcast_time(self) -> None:
+        # a simulated graph before its first /clock message has no time yet
+        now = self.get_clock().now().nanoseconds
+        if now > 0 and self._server is not None:
+            self._server.broadcast_time(now)
+
+    def use_sim_time(self) -> bool:
+        return bool(self.get_parameter('use_sim_time').value)
 
     # -- status line ----------------------------------------------------------------------------
 
@@ -317,8 +328,9 @@ class GroundStationNode(Node):
               f'{pw.power:5.2f} W ({pw.bus_voltage:.1f} V, L {pw.servo_current[0]:.2f} '
               f'R {pw.servo_current[1]:.2f} A)', fresh)
 
+        subscribed = self._server.subscribed_channels() if self._server is not None else 0
         field('ws', f':{self.port} {len(self._topics)} topics '
-              f'{self._listener.subscribed_channels()} subscribed {self._msg_rate:.0f} msg/s', True)
+              f'{subscribed} subscribed {self._msg_rate:.0f} msg/s', True)
         return text
 
     def _on_status_timer(self) -> None:
@@ -347,7 +359,14 @@ class GroundStationNode(Node):
             self._live = None
         server, self._server = getattr(self, '_server', None), None
         if server is not None:
-            server.stop()
+            server.close()
+
+
+def ros_distro() -> str:
+    """``ROS_DISTRO`` of the environment (a sourced ROS), else the distribution of the pinned wheels."""
+    from airpulse_bringup.recording.bag import ROS_DISTRO
+
+    return os.environ.get('ROS_DISTRO') or ROS_DISTRO
 
 
 def main(args=None) -> int:
