@@ -275,3 +275,25 @@ def test_taken_port_falls_back_to_a_free_one(ros_context):
         finally:
             node.close()
             node.destroy_node()
+
+
+def test_subscribes_in_ros_only_while_a_client_watches(ros_graph):
+    """An unwatched live view costs the graph nothing: a topic is advertised to clients, but
+    subscribed in ROS only from a client's subscribe to its unsubscribe (as foxglove_bridge does)."""
+    g = ros_graph
+    port = free_port()
+    proc = g.start('ground_station', '-p', f'port:={port}', '-p', 'discovery_period:=0.2',
+                   '-p', 'status_line:=false')
+    imu_pub = g.node.create_publisher(Imu, 'imu/data_raw', SENSOR_QOS)
+    wait_listening(port, proc)
+    with connect(f'ws://127.0.0.1:{port}', subprotocols=['foxglove.sdk.v1'], open_timeout=5.0) as ws:
+        pump = Pump(g, ws, lambda: imu_pub.publish(Imu()))
+        assert pump.until(lambda: '/imu/data_raw' in pump.channels, 20.0), g.output(proc)
+        assert g.node.count_subscribers('imu/data_raw') == 0
+        cid = pump.channels['/imu/data_raw']['id']
+        ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [{'id': 5, 'channelId': cid}]}))
+        assert pump.until(lambda: len(pump.binary) >= 3, 10.0), g.output(proc)[-2000:]
+        assert g.node.count_subscribers('imu/data_raw') == 1
+        ws.send(json.dumps({'op': 'unsubscribe', 'subscriptionIds': [5]}))
+        assert pump.until(lambda: g.node.count_subscribers('imu/data_raw') == 0, 10.0)
+    assert g.stop(proc) == 0, g.output(proc)[-2000:]

@@ -13,6 +13,10 @@ Arguments:
                           true on board:=sim, false on board:=esp32, where a person
                           arms by hand: `ros2 service call /arm std_srvs/srv/SetBool
                           "{data: true}"`, and disarms with data: false).
+  live:=true|false        start the live view (ground_station: Foxglove WebSocket server
+                          on 127.0.0.1; port 8765, or a free one if another graph has it:
+                          its log line "Foxglove WebSocket server on ws://..." names it).
+  live_port:=N            port the live view tries first (8765).
 
 Thin on purpose: the nodes, their parameters (config/sim.yaml, config/esp32.yaml)
 and the same graph started by `airpulse sim` are what the tests exercise.
@@ -55,12 +59,22 @@ def _graph(context, *args, **kwargs):
              parameters=controller_params),
         Node(package='airpulse_cpg', executable='star_cpg', parameters=[params]),
     ]
-    if context.launch_configurations['record'].lower() in ('true', '1', 'yes'):
+    if _true(context.launch_configurations['record']):
         recorder_params = [params]
         if context.launch_configurations['bag']:
             recorder_params.append({'bag': context.launch_configurations['bag']})
         nodes.append(Node(package='airpulse_bringup', executable='recorder', parameters=recorder_params))
+    if _true(context.launch_configurations['live']):
+        port = context.launch_configurations['live_port']
+        if not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise RuntimeError(f'live_port:={port!r}: allowed values are 0..65535')
+        nodes.append(Node(package='airpulse_bringup', executable='ground_station', output='screen',
+                          parameters=[params, {'port': int(port), 'port_fallback': True}]))
     return nodes
+
+
+def _true(value: str) -> bool:
+    return value.lower() in ('true', '1', 'yes')
 
 
 def generate_launch_description():
@@ -73,5 +87,8 @@ def generate_launch_description():
         DeclareLaunchArgument('bag', default_value='', description='bag directory'),
         DeclareLaunchArgument('arm', default_value='',
                               description='true | false (default: true on sim, false on esp32)'),
+        DeclareLaunchArgument('live', default_value='true',
+                              description='start the live view (Foxglove WebSocket server)'),
+        DeclareLaunchArgument('live_port', default_value='8765', description='live view port tried first'),
         OpaqueFunction(function=_graph),
     ])

@@ -1,8 +1,10 @@
 """``airpulse sim``, ``airpulse fly`` and ``airpulse run``: the main job.
 
 ``airpulse sim`` starts ``sim_board``, ``board_bridge`` (pointed at the
-simulated board), ``estimator``, ``attitude_controller``, ``star_cpg`` and
-``recorder``, waits for the graph to form, arms, flies the reference profile
+simulated board), ``estimator``, ``attitude_controller``, ``star_cpg``,
+``recorder`` and ``ground_station`` (the live view: a Foxglove WebSocket server
+on 127.0.0.1, port 8765 or, if another graph has it, a free one; the URL is
+printed at start; ``--no-live`` skips it), waits for the graph to form, arms, flies the reference profile
 (default: the pitch steps of the paper's Fig. 5F), disarms, stops every node,
 finalises the bag, prints the summary and writes the report.
 
@@ -272,6 +274,10 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help='reference profile of the controller (default: its config, the Fig. 5F pitch steps)')
     p.add_argument('--bag', type=Path, default=None, help='bag directory (default bags/<kind>-<time>)')
     p.add_argument('--no-record', action='store_true', help='do not start the recorder')
+    p.add_argument('--no-live', action='store_true',
+                   help='do not start the live view (ground_station, a Foxglove WebSocket server)')
+    p.add_argument('--live-port', type=int, default=8765,
+                   help='port of the live view on 127.0.0.1 (8765; taken: any free port, printed)')
     p.add_argument('--no-report', action='store_true', help='do not write the report')
     p.add_argument('--report-dir', type=Path, default=None, help='report directory (default <bag>/report)')
     p.add_argument('--composed', action='store_true',
@@ -361,17 +367,32 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
             overrides[node].update(params)
         print(f'  reference from {replay.source}: {len(replay.step_times)} steps over '
               f'{replay.duration_s:.1f} s, released at pitch {replay.initial_pitch_deg:.1f} deg', flush=True)
+    live_url = None
+    if not args.no_live:
+        from airpulse_bringup.ground.live_server import port_for_new_server
+
+        try:
+            live_port = port_for_new_server('127.0.0.1', args.live_port)
+        except (OSError, OverflowError) as exc:
+            raise SystemExit(f'airpulse: --live-port {args.live_port}: cannot listen on it ({exc})') from None
+        overrides['ground_station'].update(port=live_port, status_line=False)   # the director shows progress
+        live_url = f'ws://127.0.0.1:{live_port}'
     for node, params in _parse_sets(args.set).items():
         overrides[node].update(params)
     params_files = [config_file('sim' if simulated else 'esp32'), *args.params_file,
                     write_overrides(run_dir / 'overrides.yaml', overrides)]
 
-    order = (['recorder'] if not args.no_record else []) + (['sim_board'] if start_board else []) + [
-        'board_bridge', 'estimator', 'attitude_controller', 'star_cpg']
+    order = ((['recorder'] if not args.no_record else []) + (['ground_station'] if live_url else [])
+             + (['sim_board'] if start_board else []) + [
+                 'board_bridge', 'estimator', 'attitude_controller', 'star_cpg'])
     print(f'airpulse {kind}: ROS_DOMAIN_ID={domain_id} (loopback discovery), '
           f'{"composed (EventsExecutor)" if args.composed else "one process per node"}, '
           f'channel {args.channel}, port {port}', flush=True)
     print(f'  bag: {bag}\n  logs: {run_dir}', flush=True)
+    if live_url:
+        note = '' if live_url.endswith(f':{args.live_port}') else f' (port {args.live_port} is taken)'
+        print(f'  live view: {live_url}{note} (Foxglove or Lichtblick: Open connection > '
+              f'Foxglove WebSocket)', flush=True)
     flight = Flight(args, order, params_files, run_dir, domain_id, simulated, port)
     code = flight.run()
     if code in (0, EXIT_NODE_DIED, EXIT_LINK_LOST, EXIT_INTERRUPTED) and not args.no_record:

@@ -13,7 +13,10 @@ monitoring" (Methods, "Fabrication of robot components": the ESP32 supports
    :mod:`airpulse_bringup.recording.msgdefs`), exactly as ``foxglove_bridge``
    does on a ROS machine. Messages come from raw subscriptions (the CDR bytes
    are forwarded, never decoded and re-encoded); topics that appear later are
-   picked up by a periodic graph scan. The QoS of each subscription adapts to
+   picked up by a periodic graph scan. Every topic is advertised, but a
+   topic is subscribed in ROS only while a client subscribes to its channel
+   (or the status line shows it), as ``foxglove_bridge`` does: an unwatched
+   live view costs the graph nothing. The QoS of each subscription adapts to
    the publishers (reliable only if every publisher is reliable;
    transient-local only if every publisher is), as rosbag2 does, so latched
    state such as ``board/link`` arrives late too. Time is the graph's: the
@@ -71,6 +74,9 @@ PARAMS = [
     Param('stale_timeout', 2.0, 'a status field older than this is shown as stale [s]', low=0.1, high=600.0),
 ]
 
+# How often the ROS subscriptions follow the clients' (a client's first messages come this late) [s]
+SYNC_PERIOD = 0.05
+
 # Topics (relative names) the status line reads, with their message types.
 STATUS_TOPICS = {
     'link': ('board/link', 'airpulse_msgs/msg/LinkStatus'),
@@ -111,12 +117,14 @@ def adapted_qos(publisher_infos) -> QoSProfile:
 class _Relayed:
     """One relayed topic: its raw subscription, Foxglove channel and counters."""
 
-    __slots__ = ('topic', 'type_name', 'channel', 'subscription', 'count', 'last', 'last_time',
-                 'last_log_time')
+    __slots__ = ('topic', 'type_name', 'cls', 'channel', 'subscription', 'count', 'last', 'last_time',
+                 'last_log_time', 'status')
 
-    def __init__(self, topic: str, type_name: str):
+    def __init__(self, topic: str, type_name: str, cls, status: bool):
         self.topic = topic
         self.type_name = type_name
+        self.cls = cls
+        self.status = status   # shown by the status line
         self.channel: int | None = None   # Foxglove channel id (relayed topics)
         self.subscription = None
         self.count = 0
@@ -191,8 +199,9 @@ class GroundStationNode(Node):
         self.get_logger().info(
             f'Foxglove WebSocket server on {self.url} (Foxglove or Lichtblick: "Open connection" > '
             f'Foxglove WebSocket > {self.url}; subprotocols foxglove.websocket.v1 and foxglove.sdk.v1)')
-        self._time_timer = self.create_timer(self.p['time_period'], self._broadcast_time,
-                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._time_timer = self.create_timer(self.p['time_period'], self._broadcast_time, clock=steady)
+        self._sync_timer = self.create_timer(SYNC_PERIOD, self._sync_subscriptions, clock=steady)
 
         self._console = Console(highlight=False, soft_wrap=True)
         self._live = None
@@ -210,16 +219,19 @@ class GroundStationNode(Node):
             return False
         return bool(self._include.search(topic))
 
+    def _publisher_infos(self, topic: str):
+        return [i for i in self.get_publishers_info_by_topic(topic)
+                if i.node_name != self.get_name() or i.node_namespace != self.get_namespace()]
+
     def _discover(self) -> None:
-        """Scan the graph and subscribe to every new topic that has a publisher."""
+        """Scan the graph and advertise every new topic that has a publisher."""
         for topic, types in self.get_topic_names_and_types():
             if topic in self._topics or topic in self._skipped:
                 continue
             relay = self._wanted(topic)
             if not relay and topic not in self._status_topics:
                 continue
-            infos = [i for i in self.get_publishers_info_by_topic(topic)
-                     if i.node_name != self.get_name() or i.node_namespace != self.get_namespace()]
+            infos = self._publisher_infos(topic)
             if not infos:
                 continue   # subscribers only so far: wait for a publisher to learn its QoS
             type_name = types[0]
@@ -232,19 +244,38 @@ class GroundStationNode(Node):
                 self.get_logger().warning(f'not relaying {topic} [{type_name}]: {exc}')
                 self._skipped.add(topic)
                 continue
-            entry = _Relayed(topic, type_name)
+            entry = _Relayed(topic, type_name, cls, topic in self._status_topics)
             self._classes[type_name] = cls
             if relay:
                 entry.channel = self._server.add_channel(topic, 'cdr', type_name, definition, 'ros2msg')
-            qos = adapted_qos(infos)
-            entry.subscription = self.create_subscription(
-                cls, topic, lambda data, e=entry: self._on_raw(e, data), qos, raw=True)
+                if all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos):
+                    self._server.set_latched(entry.channel, entry.latest)
             self._topics[topic] = entry
-            if entry.channel is not None and qos.durability == DurabilityPolicy.TRANSIENT_LOCAL:
-                self._server.set_latched(entry.channel, entry.latest)
-            self.get_logger().info(
-                f'{"relaying" if relay else "watching"} {topic} [{type_name}] '
-                f'({qos.reliability.name.lower()}, {qos.durability.name.lower()})')
+            self.get_logger().info(f'{"advertising" if relay else "watching"} {topic} [{type_name}]')
+        self._sync_subscriptions()
+
+    def _sync_subscriptions(self) -> None:
+        """Subscribe in ROS to what a client or the status line watches; drop what nobody does."""
+        server = self._server
+        if server is None:
+            return
+        status = bool(self.get_parameter('status_line').value)
+        for entry in self._topics.values():
+            watched = entry.channel is not None and server.subscribed(entry.channel)
+            want = watched or (status and entry.status)
+            if want and entry.subscription is None:
+                infos = self._publisher_infos(entry.topic)
+                if not infos:
+                    continue
+                qos = adapted_qos(infos)
+                entry.subscription = self.create_subscription(
+                    entry.cls, entry.topic, lambda data, e=entry: self._on_raw(e, data), qos, raw=True)
+                self.get_logger().debug(
+                    f'subscribed {entry.topic} ({qos.reliability.name.lower()}, '
+                    f'{qos.durability.name.lower()})')
+            elif not want and entry.subscription is not None:
+                self.destroy_subscription(entry.subscription)
+                entry.subscription = None
 
     def _on_raw(self, entry: _Relayed, data: bytes) -> None:
         server = self._server
@@ -364,7 +395,7 @@ class GroundStationNode(Node):
 
 def ros_distro() -> str:
     """``ROS_DISTRO`` of the environment (a sourced ROS), else the distribution of the pinned wheels."""
-    from airpulse_bringup.recording.bag import ROS_DISTRO
+    from airpulse_bringup.recording.writer import ROS_DISTRO
 
     return os.environ.get('ROS_DISTRO') or ROS_DISTRO
 
