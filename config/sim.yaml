@@ -134,7 +134,7 @@ recorder:
     bag: ''                           # '' -> bags/rosbag2_<UTC date-time>
     include_regex: ''
     exclude_regex: ''
-    compression: zstd
+    compression: none                 # rosbag2_storage_mcap's default; zstd | lz4 for smaller bags
     chunk_duration_s: 1.0             # the most a SIGKILL can lose
     split_size_mb: 0.0
     split_duration_s: 0.0

@@ -189,7 +189,7 @@ def test_records_a_graph_for_10_s_readable_by_rosbags_and_mcap_ros2(ros_graph, t
     chans = {c.topic: c for c in summary.channels.values()}
     assert 'offered_qos_profiles' in chans[f'/{NS}/cpg/state'].metadata
     assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
-    assert all(ci.compression == 'zstd' for ci in summary.chunk_indexes)
+    assert all(ci.compression == '' for ci in summary.chunk_indexes)   # rosbag2's default: none
 
 
 def test_sigkill_leaves_all_but_the_last_second_and_repair_restores_metadata(ros_graph, tmp_path):
@@ -320,5 +320,10 @@ def test_best_effort_publisher_joining_downgrades_the_subscription(ros_context, 
     meta = _meta(tmp_path / 'qos')
     (topic,) = meta['topics_with_message_count']
     assert topic['message_count'] == rec.received[f'/{NS}/imu/data_raw']
-    assert sorted(q['reliability'] for q in topic['topic_metadata']['offered_qos_profiles']) == [
-        'best_effort', 'reliable']
+    # as rosbag2: the offered QoS of the publishers present when the topic was first recorded, the
+    # same list in metadata.yaml and in the MCAP channel (rosbags pairs them on it)
+    offered = topic['topic_metadata']['offered_qos_profiles']
+    assert [q['reliability'] for q in offered] == ['reliable']
+    with open(tmp_path / 'qos' / 'qos_0.mcap', 'rb') as f:
+        (channel,) = make_reader(f).get_summary().channels.values()
+    assert yaml.safe_load(channel.metadata['offered_qos_profiles']) == offered

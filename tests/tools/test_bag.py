@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import zlib
 from pathlib import Path
 
 import pytest
@@ -119,8 +120,44 @@ def test_mcap_records_as_rosbag2_writes_them(tmp_path):
     qos = yaml.safe_load(chans['/imu/data_raw'].metadata['offered_qos_profiles'])
     assert qos[0]['history'] == 'keep_last' and qos[0]['depth'] == qos_profile_sensor_data.depth
     assert chans['/imu/data_raw'].metadata['topic_type_hash'].startswith('RIHS01_')
-    assert summary.chunk_indexes and all(ci.compression == 'zstd' for ci in summary.chunk_indexes)
+    # rosbag2_storage_mcap's default: uncompressed chunks
+    assert summary.chunk_indexes and all(ci.compression == '' for ci in summary.chunk_indexes)
     assert summary.statistics.message_count == 400
+
+
+def _rosbag2_record(file):
+    """The MCAP metadata record ``rosbag2`` read as rosbag2_storage_mcap's read_metadata does: the
+    value of ``serialized_metadata`` loaded as YAML and decoded as a BagMetadata map (``version``
+    its first key, the fields at the top level)."""
+    with open(file, 'rb') as f:
+        records = [m for m in make_reader(f).iter_metadata() if m.name == 'rosbag2']
+    assert len(records) == 1
+    (record,) = records
+    assert set(record.metadata) == {'serialized_metadata'}, record.metadata
+    node = yaml.compose(record.metadata['serialized_metadata'])
+    assert isinstance(node, yaml.MappingNode) and node.value[0][0].value == 'version'
+    data = yaml.safe_load(record.metadata['serialized_metadata'])
+    assert isinstance(data['version'], int) and 'rosbag2_bagfile_information' not in data
+    return data
+
+
+def _data_section_crc(file):
+    """(CRC stored in DataEnd, CRC of the bytes it covers: magic and every data-section record)."""
+    data = Path(file).read_bytes()
+    # Footer: opcode, length, summary_start u64, summary_offset_start u64, summary_crc u32, then magic
+    footer = data[-8 - 29:-8]
+    summary_start = int.from_bytes(footer[9:17], 'little')
+    data_end = summary_start - 13   # DataEnd: opcode, u64 length, u32 data_section_crc
+    assert data[data_end] == 0x0F
+    return int.from_bytes(data[data_end + 9:data_end + 13], 'little'), zlib.crc32(data[:data_end])
+
+
+def test_metadata_record_and_data_crc_as_rosbag2_writes_them(tmp_path):
+    path = tmp_path / 'r'
+    _write_sample(path)
+    assert _rosbag2_record(path / 'r_0.mcap') == _meta(path)
+    stored, computed = _data_section_crc(path / 'r_0.mcap')
+    assert stored == computed != 0
 
 
 def test_chunks_hold_at_most_chunk_duration_of_log_time(tmp_path):
@@ -191,7 +228,9 @@ def test_repair_after_crash_recovers_all_closed_chunks(tmp_path, garbage):
     counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
     # everything up to the last closed chunk (log time < 2 s) survives, the open chunk is lost
     assert counts['/imu/data_raw'] == 200 and counts['/control/modulation'] == 20
-    assert _meta(dead) == meta
+    assert _meta(dead) == meta == _rosbag2_record(dead / 'dead_0.mcap')
+    stored, computed = _data_section_crc(dead / 'dead_0.mcap')
+    assert stored == computed != 0
     got = _rosbags_read(dead)
     assert len(got['/imu/data_raw']) == 200
     assert [t for t, _ in got['/imu/data_raw']] == [T0 + i * 10_000_000 for i in range(200)]
@@ -216,6 +255,63 @@ def test_repair_mid_chunk_truncation_and_complete_bag(tmp_path):
     meta = repair.repair(path, log=lambda s: None)
     assert 0 < meta['message_count'] < n_imu + n_mod
     assert meta['message_count'] == sum(len(v) for v in _rosbags_read(path).values())
+
+
+def _old_form_copy(src: Path, dst: Path, topic: str) -> None:
+    """A bag as the recorder wrote it before rosbag2's form: ``topic``'s channel keeps one offered
+    QoS profile while metadata.yaml lists two (a publisher joined later), the ``rosbag2`` record
+    wraps the map in ``rosbag2_bagfile_information`` and carries ``ros_distro``, data CRC 0."""
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.writer import CompressionType, Writer
+
+    dst.mkdir()
+    meta = yaml.safe_load((src / 'metadata.yaml').read_text())
+    info = meta['rosbag2_bagfile_information']
+    md = next(t['topic_metadata'] for t in info['topics_with_message_count']
+              if t['topic_metadata']['name'] == topic)
+    md['offered_qos_profiles'] = md['offered_qos_profiles'] + [dict(md['offered_qos_profiles'][0], depth=1)]
+    info['relative_file_paths'] = [f'{dst.name}_0.mcap']
+    info['files'][0]['path'] = f'{dst.name}_0.mcap'
+    (dst / 'metadata.yaml').write_text(yaml.safe_dump(meta, sort_keys=False))
+    with open(src / f'{src.name}_0.mcap', 'rb') as f, open(dst / f'{dst.name}_0.mcap', 'wb') as out:
+        w = Writer(out, compression=CompressionType.ZSTD)
+        w.start('ros2', 'old airpulse')
+        for record in StreamReader(f).records:
+            if isinstance(record, Schema):
+                w.register_schema(record.name, record.encoding, record.data)
+            elif isinstance(record, Channel):
+                w.register_channel(record.topic, record.message_encoding, record.schema_id,
+                                   dict(record.metadata))
+            elif isinstance(record, Message):
+                w.add_message(record.channel_id, record.log_time, record.data, record.publish_time,
+                              record.sequence)
+            elif isinstance(record, Metadata):
+                w.add_metadata('rosbag2', {'serialized_metadata': yaml.safe_dump(meta, sort_keys=False),
+                                           'ros_distro': 'kilted'})
+        w.finish()
+
+
+def test_repair_rewrites_a_bag_of_the_old_form(tmp_path):
+    n_imu, n_mod = _write_sample(tmp_path / 'new')
+    old = tmp_path / 'old'
+    _old_form_copy(tmp_path / 'new', old, '/imu/data_raw')
+    # the loss this form caused: rosbags pairs no MCAP channel with the topic, yields none of it
+    assert '/imu/data_raw' not in _rosbags_read(old)
+    lines = []
+    meta = repair.repair(old, log=lines.append)
+    assert any('current form' in line for line in lines), lines
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+    assert counts == {'/imu/data_raw': n_imu, '/control/modulation': n_mod} and _meta(old) == meta
+    got = _rosbags_read(old)
+    assert {t: len(v) for t, v in got.items()} == counts
+    assert [m.header.stamp.sec for _, m in got['/imu/data_raw']] == [1000 + i for i in range(n_imu)]
+    assert _rosbag2_record(old / 'old_0.mcap') == meta
+    stored, computed = _data_section_crc(old / 'old_0.mcap')
+    assert stored == computed != 0
+    with open(old / 'old_0.mcap', 'rb') as f:   # the chunks keep their compression
+        assert {ci.compression for ci in make_reader(f).get_summary().chunk_indexes} == {'zstd'}
+    lines = []
+    assert repair.repair(old, log=lines.append) == meta and 'old_0.mcap: complete' in lines
 
 
 def test_info_and_command(tmp_path, capsys):

@@ -174,7 +174,7 @@ def format_table(rows: list[dict], rate: float) -> str:
         lines.append(f'{name:<26} {qos:<12} {r["sent"]:>7} {r["received"]:>9} {r["lost"]:>6} '
                      f'{100 * r["lost"] / max(r["sent"], 1):>7.2f} {r["rate"]:>8.1f} {mb} {raw} {bag_mb} '
                      f'{100 * r["cpu"]:>6.1f} {100 * r["pub_cpu"]:>9.1f}')
-    lines.append(f'target: {rate:.0f} msg/s sustained, no loss. MB/s: bag file bytes (zstd chunks) per s; '
+    lines.append(f'target: {rate:.0f} msg/s sustained, no loss. MB/s: bag file bytes per s; '
                  'CDR MB/s: uncompressed message bytes per s.')
     lines.append(f'CPU % = share of one core over the publishing window ({os.cpu_count()} cores on this '
                  'machine, shared); the reference only counts raw messages (no writing).')

@@ -21,7 +21,10 @@ Architecture note, "Recording"; issue 8. The node is a thin layer over
   recorder's CPU (log times are up to ``take_batch_ms`` late);
 - the subscription QoS adapts to the publishers as rosbag2 does (reliable only
   if every publisher is, transient-local only if every publisher is), with a
-  deep ``queue_depth``; the publishers' offered QoS are stored in the bag;
+  deep ``queue_depth``; the offered QoS of the publishers present when a
+  topic is first recorded are stored in the bag, the same list in the MCAP
+  channel and in metadata.yaml, as rosbag2 does (publishers joining later
+  change the subscription, not the stored list);
 - the bag's chunks are closed at most ``chunk_duration_s`` apart, so a SIGKILL
   loses about a second; ``airpulse bag repair`` restores the rest;
 - on SIGINT or SIGTERM the recorder keeps taking messages until the topics are
@@ -66,7 +69,8 @@ PARAMS = [
           read_only=True),
     Param('split_duration_s', 0.0, 'start a new .mcap file after this much log time [s]; 0: never',
           low=0.0, high=1e7, read_only=True),
-    Param('compression', 'zstd', 'MCAP chunk compression', choices=COMPRESSIONS, read_only=True),
+    Param('compression', 'none', 'MCAP chunk compression (none: rosbag2_storage_mcap\'s default)',
+          choices=COMPRESSIONS, read_only=True),
     Param('chunk_duration_s', 1.0, 'close a chunk at least this often [s]: the data a SIGKILL can lose',
           low=0.01, high=60.0, read_only=True),
     Param('chunk_size_kb', 768, 'close a chunk at this uncompressed size [KiB]', low=1, high=1_048_576,
@@ -250,7 +254,6 @@ class RecorderNode(Node):
     def _publishers_changed(self, topic, infos) -> None:
         sub, type_name, qos, _ = self._subs[topic]
         offered = [i.qos_profile for i in infos if i.topic_type == type_name]
-        self.bag.set_offered_qos(topic, offered)
         new = adapted_qos(offered, self._depth)
         weaker = ((new.reliability == ReliabilityPolicy.BEST_EFFORT and qos.reliability != new.reliability)
                   or (new.durability == DurabilityPolicy.VOLATILE and qos.durability != new.durability))

@@ -2,7 +2,12 @@
 
 A recorder killed mid-flight leaves its last ``.mcap`` file without a summary
 section (docs/architecture.md, "Recording"); :func:`repair` rewrites such a file
-with every complete chunk and a summary and rebuilds ``metadata.yaml``.
+with every complete chunk and a summary and rebuilds ``metadata.yaml``. Bags of
+the earlier form (a channel's ``offered_qos_profiles`` not the list in
+metadata.yaml, so rosbags dropped the topic; the ``rosbag2`` metadata record
+wrapped in ``rosbag2_bagfile_information``, which rosbag2 cannot decode; no
+data-section CRC) are rewritten into the current form, with their messages
+unchanged.
 """
 
 from __future__ import annotations
@@ -18,21 +23,44 @@ from mcap.writer import CompressionType, Writer
 
 from airpulse_bringup.recording.errors import BagError
 from airpulse_bringup.recording.reader import DAMAGED, bag_files, scan, summary_of
-from airpulse_bringup.recording.writer import PROFILE, write_metadata_file
+from airpulse_bringup.recording.writer import PROFILE, rosbag2_metadata_record, write_metadata_file
 
 __all__ = ['repair']
 
 
-def _recover_file(path: Path) -> tuple[int, bool]:
-    """Rewrite a truncated MCAP file with every complete chunk and a summary.
+_COMPRESSIONS = {'': CompressionType.NONE, 'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4}
 
-    Returns (messages kept, whether the file was truncated mid-record).
+
+def _chunk_compression(path: Path) -> CompressionType:
+    """The compression of the file's first chunk (none if it has no chunk)."""
+    try:
+        with open(path, 'rb') as src:
+            for record in StreamReader(src, emit_chunks=True, record_size_limit=2**31).records:
+                if isinstance(record, Chunk):
+                    return _COMPRESSIONS.get(record.compression, CompressionType.ZSTD)
+    except DAMAGED:
+        pass
+    return CompressionType.NONE
+
+
+def _recover_file(path: Path, metadata: dict[str, Any] | None = None) -> tuple[int, bool]:
+    """Rewrite an MCAP file with every complete chunk, a data-section CRC and a summary.
+
+    With ``metadata`` (the metadata.yaml content), every channel's ``offered_qos_profiles``
+    becomes that of its topic in ``metadata`` and the ``rosbag2`` metadata record is written
+    from it. Chunks keep their compression. Returns (messages kept, whether the file was
+    truncated mid-record).
     """
     tmp = path.with_name(path.name + '.repair')
     kept = 0
     truncated = False
+    qos = {}
+    if metadata is not None:
+        for t in metadata['rosbag2_bagfile_information']['topics_with_message_count']:
+            md = t['topic_metadata']
+            qos[md['name']] = _qos_text(md.get('offered_qos_profiles') or [])
     with open(path, 'rb') as src, open(tmp, 'wb') as dst:
-        writer = Writer(dst, compression=CompressionType.ZSTD)
+        writer = Writer(dst, compression=_chunk_compression(path), enable_data_crcs=True)
         started = False
         schema_ids: dict[int, int] = {}
         channel_ids: dict[int, int] = {}
@@ -59,9 +87,12 @@ def _recover_file(path: Path) -> tuple[int, bool]:
                     if record.schema_id and record.schema_id not in schema_ids:
                         pending_channels[record.id] = record
                         return
+                    channel_metadata = dict(record.metadata)
+                    if record.topic in qos:
+                        channel_metadata['offered_qos_profiles'] = qos[record.topic]
                     channel_ids[record.id] = writer.register_channel(
                         record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0),
-                        dict(record.metadata))
+                        channel_metadata)
             elif isinstance(record, Message):
                 start()
                 if record.channel_id not in channel_ids and record.channel_id in pending_channels:
@@ -90,6 +121,8 @@ def _recover_file(path: Path) -> tuple[int, bool]:
         except DAMAGED:  # the truncated tail (EndOfFile, struct errors, bad magic)
             truncated = True
         start()
+        if metadata is not None:
+            writer.add_metadata('rosbag2', rosbag2_metadata_record(metadata))
         writer.finish()
         dst.flush()
         os.fsync(dst.fileno())
@@ -97,13 +130,48 @@ def _recover_file(path: Path) -> tuple[int, bool]:
     return kept, truncated
 
 
+def _qos_text(profiles: list) -> str:
+    """A channel's ``offered_qos_profiles`` text for the parsed metadata.yaml list."""
+    return yaml.safe_dump(profiles, sort_keys=False, default_flow_style=False).strip() if profiles else ''
+
+
+def _in_current_form(path: Path, metadata: dict[str, Any]) -> bool:
+    """Whether a complete file already has the data CRC, the channels' QoS of ``metadata`` and
+    its ``rosbag2`` metadata record in rosbag2's form, equal to ``metadata``."""
+    from mcap.records import DataEnd
+
+    info = metadata['rosbag2_bagfile_information']
+    qos = {t['topic_metadata']['name']: t['topic_metadata'].get('offered_qos_profiles') or []
+           for t in info['topics_with_message_count']}
+    record_ok = crc_ok = False
+    try:
+        with open(path, 'rb') as src:
+            for record in StreamReader(src, emit_chunks=True, record_size_limit=2**31).records:
+                if isinstance(record, Channel):
+                    text = record.metadata.get('offered_qos_profiles', '')
+                    if (yaml.safe_load(text) or []) != qos.get(record.topic, []):
+                        return False
+                elif isinstance(record, Metadata) and record.name == 'rosbag2':
+                    data = yaml.safe_load(record.metadata.get('serialized_metadata') or '') or {}
+                    record_ok = (set(record.metadata) == {'serialized_metadata'}
+                                 and next(iter(data), None) == 'version' and data == info)
+                elif isinstance(record, DataEnd):
+                    crc_ok = record.data_section_crc != 0
+    except DAMAGED:
+        return False
+    return record_ok and crc_ok
+
+
 def repair(path: str | os.PathLike, *, log=print) -> dict[str, Any]:
-    """Make a bag readable after its writer was killed; returns the new metadata.
+    """Make a bag readable after its writer was killed, or written in an earlier form; returns
+    the new metadata.
 
     Every MCAP file without a summary section (the one being written when the
     recorder died) is rewritten with all its complete chunks and a summary (the
     open chunk, at most ``chunk_duration_s`` of data, is lost); ``metadata.yaml``
-    is then rebuilt from the files' summaries, like ``ros2 bag reindex``.
+    is then rebuilt from the files' summaries, like ``ros2 bag reindex``, and
+    every file not in the current form (see the module docstring) is rewritten
+    with the channels' QoS and the ``rosbag2`` record of that metadata.
     """
     path = Path(path)
     if not path.is_dir():
@@ -114,8 +182,6 @@ def repair(path: str | os.PathLike, *, log=print) -> dict[str, Any]:
             kept, truncated = _recover_file(f)
             log(f'{f.name}: rewrote with summary, {kept} messages recovered'
                 + (' (truncated tail dropped)' if truncated else ''))
-        else:
-            log(f'{f.name}: complete')
     meta = scan(path)
     old = path / 'metadata.yaml'
     if old.is_file():
@@ -124,6 +190,13 @@ def repair(path: str | os.PathLike, *, log=print) -> dict[str, Any]:
             meta['rosbag2_bagfile_information']['custom_data'] = old_meta.get('custom_data')
         except (yaml.YAMLError, OSError, KeyError, TypeError, AttributeError) as exc:
             log(f'metadata.yaml: old custom_data unreadable ({exc}); rebuilt without it')
+    for f in files:
+        if _in_current_form(f, meta):
+            log(f'{f.name}: complete')
+        else:
+            kept, _ = _recover_file(f, meta)
+            log(f'{f.name}: rewrote in the current form (channel QoS as metadata.yaml, rosbag2 record, '
+                f'data CRC), {kept} messages')
     write_metadata_file(path, meta)
     log(f'metadata.yaml: {meta["rosbag2_bagfile_information"]["message_count"]} messages in '
         f'{len(files)} file(s)')

@@ -8,8 +8,15 @@ A bag is a directory in rosbag2's layout (docs/architecture.md, "Recording")::
 
 Each MCAP file has one ``ros2msg`` schema per type (the full concatenated
 definition of :mod:`airpulse_bringup.recording.msgdefs`), one channel per topic with
-``offered_qos_profiles`` (and ``topic_type_hash``) metadata, zstd-compressed
-chunks and a summary section. Chunks are closed by size (``chunk_size``) and
+``offered_qos_profiles`` (and ``topic_type_hash``) metadata, chunks
+(uncompressed by default, as rosbag2_storage_mcap writes them; zstd or lz4 on
+request), a data-section CRC and a summary section. As rosbag2 does, a topic's
+``offered_qos_profiles`` are those of the publishers present when the topic
+was added, and the very same list goes to the MCAP channel and to
+``metadata.yaml`` (rosbags pairs the two on it; publishers that join later do
+not change it). Each file ends with the metadata record ``rosbag2`` exactly as
+rosbag2_storage_mcap writes it: ``{serialized_metadata: <YAML of the bare
+bag-information map, version first>}``. Chunks are closed by size (``chunk_size``) and
 by age (``chunk_duration_s``, measured both in log time and on the wall clock),
 so a killed writer loses at most the open chunk, about one second at default
 settings; :func:`airpulse_bringup.recording.repair.repair` rewrites such a file with a summary and rebuilds
@@ -38,7 +45,7 @@ from airpulse_bringup.recording.errors import BagError
 
 __all__ = [
     'BagWriter', 'DEFAULT_CHUNK_DURATION_S', 'DEFAULT_CHUNK_SIZE', 'METADATA_VERSION', 'PROFILE',
-    'ROS_DISTRO', 'metadata_dict', 'topic_name', 'write_metadata_file',
+    'ROS_DISTRO', 'metadata_dict', 'rosbag2_metadata_record', 'topic_name', 'write_metadata_file',
 ]
 
 METADATA_VERSION = 9
@@ -114,7 +121,8 @@ class BagWriter:
     """Write a rosbag2 bag directory of MCAP files.
 
     ``path``: the bag directory (created; refused if it exists and is not empty).
-    ``compression``: MCAP chunk compression, 'zstd' (rosbag2's default preset), 'lz4' or 'none'.
+    ``compression``: MCAP chunk compression, 'none' (rosbag2_storage_mcap's default), 'zstd' (as its
+    ``zstd_fast``/``zstd_small`` presets) or 'lz4'.
     ``chunk_size``: bytes of uncompressed messages after which a chunk is written.
     ``chunk_duration_s``: a chunk is also written once it holds this much log time or has been
     open this long on the wall clock (0: size only). This bounds what a SIGKILL loses.
@@ -125,7 +133,7 @@ class BagWriter:
     Thread-safe. Use as a context manager or call :meth:`close`.
     """
 
-    def __init__(self, path: str | os.PathLike, *, compression: str = 'zstd',
+    def __init__(self, path: str | os.PathLike, *, compression: str = 'none',
                  chunk_size: int = DEFAULT_CHUNK_SIZE, chunk_duration_s: float = DEFAULT_CHUNK_DURATION_S,
                  split_size_bytes: int = 0, split_duration_s: float = 0.0,
                  custom_data: dict[str, str] | None = None):
@@ -163,7 +171,7 @@ class BagWriter:
         rel = f'{self.name}_{index}.mcap'
         self._stream = open(self.path / rel, 'wb')  # noqa: SIM115 - closed in _close_file
         self._writer = Writer(self._stream, chunk_size=self.chunk_size,
-                              compression=_COMPRESSION[self.compression])
+                              compression=_COMPRESSION[self.compression], enable_data_crcs=True)
         self._writer.start(profile=PROFILE, library=_library())
         self._files.append(_FileInfo(rel))
         self._schema_ids = {}
@@ -174,10 +182,7 @@ class BagWriter:
 
     def _close_file(self) -> None:
         assert self._writer is not None and self._stream is not None
-        self._writer.add_metadata('rosbag2', {
-            'serialized_metadata': yaml.safe_dump(self._metadata(), sort_keys=False),
-            'ros_distro': ROS_DISTRO,
-        })
+        self._writer.add_metadata('rosbag2', rosbag2_metadata_record(self._metadata()))
         self._writer.finish()
         self._stream.flush()
         os.fsync(self._stream.fileno())
@@ -236,13 +241,6 @@ class BagWriter:
             topic = _Topic(name, full, offered_qos_profiles, definition, msgdefs.type_description_hash(full))
             self._topics[name] = topic
             self._register(topic)
-
-    def set_offered_qos(self, name: str, offered_qos_profiles: str | Iterable[Any]) -> None:
-        """Replace a topic's offered QoS (publishers came or went): in metadata.yaml and later files."""
-        if not isinstance(offered_qos_profiles, str):
-            offered_qos_profiles = msgdefs.qos_profiles_yaml(offered_qos_profiles)
-        with self._lock:
-            self._topics[topic_name(name)].offered_qos_profiles = offered_qos_profiles
 
     def has_topic(self, name: str) -> bool:
         with self._lock:
@@ -402,6 +400,15 @@ def metadata_dict(topics: list[tuple[str, str, str, str, int]],
         'ros_distro': ROS_DISTRO,
     }
     return {'rosbag2_bagfile_information': info}
+
+
+def rosbag2_metadata_record(metadata: dict[str, Any]) -> dict[str, str]:
+    """The MCAP metadata record ``rosbag2`` for ``metadata`` (the metadata.yaml content), as
+    rosbag2_storage_mcap's ``update_metadata`` writes it: one key ``serialized_metadata``, the YAML
+    of the bare bag-information map (``version`` at the top, no ``rosbag2_bagfile_information``
+    wrapper), which its ``read_metadata`` decodes with ``node["version"]``."""
+    info = metadata.get('rosbag2_bagfile_information', metadata)
+    return {'serialized_metadata': yaml.safe_dump(info, sort_keys=False, default_flow_style=False)}
 
 
 def write_metadata_file(path: Path, metadata: dict[str, Any]) -> None:
