@@ -137,6 +137,20 @@ def test_imu_count_equals_complete_rows_and_rosbags_reads_everything(imported, c
     assert min(slow) == pytest.approx(min(logged)) and max(slow) == pytest.approx(max(logged))
 
 
+def test_imu_frame_and_zero_cdr_padding(imported):
+    """The IMU frame of every bag (README "Frames"), and CDR bytes whose padding is zero: each stored
+    message equals rosbags' own serialization of its decoded value (rosbags zero-fills padding)."""
+    n = 0
+    with AnyReader([imported]) as reader:
+        for con, _, raw in reader.messages():
+            msg = reader.deserialize(raw, con.msgtype)
+            if con.topic == '/imu/data_raw':
+                assert msg.header.frame_id == 'imu_link'
+            assert bytes(reader.typestore.serialize_cdr(msg, con.msgtype)) == bytes(raw), con.topic
+            n += 1
+    assert n > 10_000
+
+
 def test_prints_the_mounting_note(log_path, tmp_path, capsys):
     from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE
 

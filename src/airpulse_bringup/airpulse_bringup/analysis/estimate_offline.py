@@ -149,7 +149,9 @@ def read_legacy(log: LegacyLog, unwrap: bool = True) -> EstimatorInput:
         fixed = int(np.count_nonzero(np.any(np.abs(gyro - raw) > 1e-9, axis=1)))
         notes.append(f'gyro wrap-around (655.36 deg/s) undone on {fixed} of {len(t)} samples '
                      '(--no-unwrap keeps it as logged)')
-    events = [('imu', ti, tuple(g), tuple(a), 'base_link', int(round(ti * 1e9)))
+    from airpulse_bringup.analysis.import_csv import IMU_FRAME_ID
+
+    events = [('imu', ti, tuple(g), tuple(a), IMU_FRAME_ID, int(round(ti * 1e9)))
               for ti, g, a in zip(t.tolist(), gyro.tolist(), acc.tolist(), strict=True)]
     legacy = {}
     for key, fn in (('legacy_pitch', log.body_pitch_rad), ('legacy_pitch_slow', log.rls_pitch_rad),

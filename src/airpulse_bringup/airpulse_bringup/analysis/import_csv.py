@@ -21,7 +21,8 @@ first value).
 
 Our topics (SI units, radians, REP 103 body FLU; what the bridge publishes):
 
-- ``imu/data_raw`` (sensor_msgs/Imu, frame ``base_link``): one per complete
+- ``imu/data_raw`` (sensor_msgs/Imu, frame ``imu_link``, as the bridge stamps
+  it: the IMU frame, aligned with body FLU; README "Frames"): one per complete
   IMU row (all of ax..wz present). Mounting applied: body forward = -ay,
   left = ax, up = az; accel g -> m/s^2 (9.80665), gyro deg/s -> rad/s. The
   legacy gyro telemetry wraps modulo 655.36 deg/s (int16 centi-deg/s); by
@@ -94,6 +95,9 @@ SERVO_RAIL_V = 8.2
 
 DISARMED_PULSES_US = (1400.0, 1600.0)
 
+# frame_id of the IMU in every bag, simulated, real or imported (README "Frames"): the bridge's default
+IMU_FRAME_ID = 'imu_link'
+
 TOPICS = {
     'imu/data_raw': 'sensor_msgs/msg/Imu',
     'servo/command': 'airpulse_msgs/msg/ServoCommand',
@@ -141,10 +145,10 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
     (before anything is written) and FileExistsError if the bag exists.
     """
     from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
-    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import Imu
 
     from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE, read_legacy_csv
+    from airpulse_bringup.recording.cdr import serialize
     from airpulse_bringup.recording.writer import BagWriter
     from airpulse_cpg.servo import LEFT_DEFAULT, RIGHT_DEFAULT
     from airpulse_msgs.msg import AttitudeEstimate, AttitudeSetpoint, Modulation, PowerStatus, ServoCommand
@@ -172,10 +176,10 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
         return t, y * scale
 
     rad = math.pi / 180.0
-    rows: list[tuple[int, str, bytes]] = []   # (log time ns, topic, cdr)
+    rows: list[tuple[int, str, bytes]] = []   # (log time ns, topic, cdr with zero padding)
 
     def add(topic: str, t_ns: int, msg) -> None:
-        rows.append((int(t_ns), topic, serialize_message(msg)))
+        rows.append((int(t_ns), topic, serialize(msg, TOPICS[topic])))
 
     # --- IMU packet: imu/data_raw, legacy/quaternion, legacy/mag --------------------------------
     t_imu, accel = legacy.body_accel_mps2()
@@ -185,7 +189,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
     for k in range(len(t_imu)):
         m = Imu()
         m.header.stamp = ns_to_stamp(ns_imu[k])
-        m.header.frame_id = 'base_link'
+        m.header.frame_id = IMU_FRAME_ID
         m.orientation_covariance[0] = -1.0
         a, w = m.linear_acceleration, m.angular_velocity
         a.x, a.y, a.z = (float(v) for v in accel[k])

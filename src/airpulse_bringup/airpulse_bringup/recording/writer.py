@@ -23,7 +23,8 @@ settings; :func:`airpulse_bringup.recording.repair.repair` rewrites such a file 
 ``metadata.yaml``. Such a bag opens in Foxglove, ``ros2 bag`` and ``rosbags``.
 
 The module needs no ROS: messages are written as CDR bytes. Only
-:meth:`BagWriter.write_message` imports ``rclpy.serialization`` (lazily).
+:meth:`BagWriter.write_message` takes an rclpy message (serialized with zero
+padding, :mod:`airpulse_bringup.recording.cdr`).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from typing import Any
 import yaml
 from mcap.writer import CompressionType, Writer
 
-from airpulse_bringup.recording import msgdefs
+from airpulse_bringup.recording import cdr, msgdefs
 from airpulse_bringup.recording.errors import BagError
 
 __all__ = [
@@ -69,15 +70,6 @@ def _library() -> str:
         mcap_version = 'unknown'
     return (f'airpulse_bringup.recording.writer (rosbag2 layout, ros_distro {ROS_DISTRO}); '
             f'python mcap {mcap_version}')
-
-
-def _type_from_class(msg: Any) -> str:
-    """'pkg/msg/Type' of an rclpy message instance."""
-    cls = type(msg)
-    parts = cls.__module__.split('.')
-    if len(parts) < 2 or parts[1] not in ('msg', 'srv', 'action'):
-        raise TypeError(f'not a ROS message instance: {cls!r}')
-    return f'{parts[0]}/{parts[1]}/{cls.__name__}'
 
 
 def topic_name(name: str) -> str:
@@ -300,12 +292,12 @@ class BagWriter:
 
     def write_message(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None,
                       offered_qos_profiles: str | Iterable[Any] = '') -> None:
-        """Serialize an rclpy message and :meth:`write` it, adding the topic on first use."""
-        from rclpy.serialization import serialize_message
-
+        """Serialize an rclpy message (zero CDR padding) and :meth:`write` it, adding the topic on
+        first use."""
+        type_name = cdr.type_name_of(msg)
         if not self.has_topic(topic):
-            self.add_topic(topic, _type_from_class(msg), offered_qos_profiles)
-        self.write(topic, serialize_message(msg), log_time_ns, publish_time_ns)
+            self.add_topic(topic, type_name, offered_qos_profiles)
+        self.write(topic, cdr.serialize(msg, type_name), log_time_ns, publish_time_ns)
 
     def flush_if_due(self) -> bool:
         """Write the open chunk if it has been open ``chunk_duration_s`` on the wall clock."""
