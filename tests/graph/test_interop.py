@@ -23,9 +23,11 @@ import math
 import os
 import re
 import signal
+import socket
 import struct
 import subprocess
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
@@ -114,48 +116,62 @@ class LiveClient:
         elif frame[0] == 0x02:   # Time
             self.times.append(struct.unpack_from('<Q', frame, 1)[0])
 
-    def until(self, predicate, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not predicate():
-            self.pump()
-        return predicate()
 
+def watch(url: str, subprotocols: list[str], topics: list[str], seconds: float) -> dict[str, dict]:
+    """One client per subprotocol name, side by side: each subscribes to ``topics`` and keeps about
+    ``seconds`` of messages, decoded with the advertised schemas; plus the time messages it got."""
+    with ExitStack() as stack:
+        clients = {}
+        for name in subprotocols:
+            ws = stack.enter_context(connect(url, subprotocols=[name], open_timeout=10.0, max_size=None))
+            assert ws.subprotocol == name
+            clients[name] = LiveClient(ws)
 
-def watch(url: str, subprotocol: str, topics: list[str], seconds: float) -> dict:
-    """Subscribe to ``topics`` for about ``seconds`` of messages; decode them with the advertised
-    schemas. Returns what a test needs to compare with the bag."""
-    with connect(url, subprotocols=[subprotocol], open_timeout=10.0, max_size=None) as ws:
-        assert ws.subprotocol == subprotocol
-        client = LiveClient(ws)
-        assert client.until(lambda: client.server_info is not None and set(topics) <= set(client.channels),
-                            30.0), (client.server_info, sorted(client.channels))
-        info = client.server_info
-        assert 'time' in info['capabilities'] and info['metadata']['ROS_DISTRO'] == 'kilted'
-        subs = {n: topic for n, topic in enumerate(topics, start=1)}
-        client.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [
-            {'id': n, 'channelId': client.channels[topic]['id']} for n, topic in subs.items()]}))
-        assert client.until(lambda: all(len(client.messages.get(n, ())) >= 50 for n in subs), 30.0), (
-            {subs[n]: len(v) for n, v in client.messages.items()}, client.statuses)
-        start = time.monotonic()
-        client.until(lambda: time.monotonic() - start >= seconds, seconds + 1.0)
-        assert not client.statuses, client.statuses
-        decoded: dict[str, list[tuple[int, object]]] = {}
-        for n, topic in subs.items():
-            ch = client.channels[topic]
-            assert (ch['encoding'], ch['schemaEncoding']) == ('cdr', 'ros2msg')
-            decode = generate_dynamic(ch['schemaName'], ch['schema'])[ch['schemaName']]
-            decoded[topic] = [(t, decode(payload)) for t, payload in client.messages[n]]
-        return {'decoded': decoded, 'times': list(client.times)}
+        def pump_all(predicate, timeout: float) -> bool:
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline and not predicate():
+                for c in clients.values():
+                    c.pump(timeout=0.01)
+            return predicate()
+
+        def advertised(c):
+            return c.server_info is not None and set(topics) <= set(c.channels)
+
+        assert pump_all(lambda: all(advertised(c) for c in clients.values()), 30.0), (
+            {n: sorted(c.channels) for n, c in clients.items()})
+        subs = dict(enumerate(topics, start=1))
+        for c in clients.values():
+            info = c.server_info
+            assert 'time' in info['capabilities'] and info['metadata']['ROS_DISTRO'] == 'kilted'
+            c.ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [
+                {'id': n, 'channelId': c.channels[topic]['id']} for n, topic in subs.items()]}))
+
+        def span_s(c) -> float:   # graph time covered by the least-covered topic
+            spans = [(m[-1][0] - m[0][0]) / 1e9 if m else 0.0 for m in (c.messages.get(n, []) for n in subs)]
+            return min(spans)
+
+        assert pump_all(lambda: all(span_s(c) >= seconds for c in clients.values()), 4 * seconds + 30), (
+            {n: {subs[k]: len(v) for k, v in c.messages.items()} for n, c in clients.items()})
+        out = {}
+        for name, c in clients.items():
+            assert not c.statuses, c.statuses
+            decoded: dict[str, list[tuple[int, object]]] = {}
+            for n, topic in subs.items():
+                ch = c.channels[topic]
+                assert (ch['encoding'], ch['schemaEncoding']) == ('cdr', 'ros2msg')
+                decode = generate_dynamic(ch['schemaName'], ch['schema'])[ch['schemaName']]
+                decoded[topic] = [(t, decode(payload)) for t, payload in c.messages[n]]
+            out[name] = {'decoded': decoded, 'times': list(c.times)}
+        return out
 
 
 def test_flight_bag_and_live_view_open_whole(tmp_path):
     bag = tmp_path / 'flight'
-    run = Run(['sim', '--duration', '16', '--bag', str(bag), '--no-report'], tmp_path)
-    url = run.wait_for_line(r'live view: (ws://127\.0\.0\.1:\d+)', 60).group(1)
+    run = Run(['sim', '--duration', '20', '--bag', str(bag), '--no-report'], tmp_path)
+    run.wait_for_line(r'live view: (ws://127\.0\.0\.1:\d+)', 60)
     run.wait_for_line(r'armed', 90)
-    watched = {}
-    for subprotocol in ('foxglove.websocket.v1', 'foxglove.sdk.v1'):
-        watched[subprotocol] = watch(url, subprotocol, ['/imu/data', '/attitude'], 3.0)
+    url = re.findall(r'live view: (ws://127\.0\.0\.1:\d+)', run.output)[-1]   # the last word on it
+    watched = watch(url, ['foxglove.websocket.v1', 'foxglove.sdk.v1'], ['/imu/data', '/attitude'], 4.0)
     assert run.wait(90) == 0, run.output[-4000:]
 
     log_times = assert_read_whole(bag)
@@ -194,3 +210,22 @@ def test_repaired_sigkilled_recording_opens_whole(tmp_path):
     assert 'recovered' in out.stdout
     log_times = assert_read_whole(bag)
     assert len(log_times['/imu/data_raw']) > 100
+
+
+def test_second_graph_takes_a_free_live_port_and_prints_it(tmp_path):
+    """The live view's port is taken (here by a plain listener, as by another graph's live view):
+    the flight says so, serves on a free port, and that URL answers."""
+    with socket.socket() as taken:
+        taken.bind(('127.0.0.1', 0))
+        taken.listen(1)
+        busy = taken.getsockname()[1]
+        run = Run(['sim', '--duration', '3', '--no-record', '--no-report', '--live-port', str(busy)],
+                  tmp_path)
+        m = run.wait_for_line(rf'live view: ws://127\.0\.0\.1:(\d+) \(port {busy} is taken\)', 60)
+        port = int(m.group(1))
+        assert port != busy
+        run.wait_for_line(r'armed', 90)
+        url = re.findall(r'live view: (ws://127\.0\.0\.1:\d+)', run.output)[-1]
+        with connect(url, subprotocols=['foxglove.sdk.v1'], open_timeout=10.0) as ws:
+            assert json.loads(ws.recv(timeout=10.0))['op'] == 'serverInfo'
+        assert run.wait(60) == 0, run.output[-3000:]

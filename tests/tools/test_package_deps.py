@@ -35,7 +35,7 @@ ROSDEP_KEYS = {
     'cobs': 'python3-cobs-pip',
     'mcap': 'python3-mcap-pip',
     'mcap_ros2': 'python3-mcap-ros2-support-pip',
-    'foxglove': 'python3-foxglove-sdk-pip',
+    'foxglove_websocket': 'python3-foxglove-websocket-pip',
     'rosbags': 'python3-rosbags-pip',
     'ahrs': 'python3-ahrs-pip',
     'imufusion': 'python3-imufusion-pip',

@@ -394,6 +394,7 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
         print(f'  live view: {live_url}{note} (Foxglove or Lichtblick: Open connection > '
               f'Foxglove WebSocket)', flush=True)
     flight = Flight(args, order, params_files, run_dir, domain_id, simulated, port)
+    flight.live_url = live_url
     code = flight.run()
     if code in (0, EXIT_NODE_DIED, EXIT_LINK_LOST, EXIT_INTERRUPTED) and not args.no_record:
         code = _finish_bag(bag, args, code)
@@ -519,6 +520,26 @@ class Flight:
             raise FlightError(f'node {", ".join(dead)} died; flight stopped, wings parked by the board '
                               f'watchdog\n{details}', EXIT_NODE_DIED)
 
+    live_url: str | None = None
+
+    def _confirm_live_url(self) -> None:
+        """Another graph may have taken the live view's port between the check at start and the
+        ground station's bind (it then took a free one): print the URL it really serves."""
+        if 'ground_station' not in self.order or not self.live_url:
+            return
+        if self.args.composed:
+            url = getattr(self.graph.nodes.get('ground_station'), 'url', None)
+        else:
+            import re
+
+            log = self.run_dir / 'ground_station.log'
+            found = re.findall(r'Foxglove WebSocket server on (ws://\S+)',
+                               log.read_text(errors='replace') if log.is_file() else '')
+            url = found[-1] if found else None
+        if url and url != self.live_url:
+            print(f'  live view: {url} (moved: its port was taken meanwhile)', flush=True)
+            self.live_url = url
+
     def _run(self) -> int:
         self._start_graph()
         names = [e for e in self.order]
@@ -526,6 +547,7 @@ class Flight:
             raise FlightError('graph did not form within 30 s; missing nodes: '
                               + ', '.join(self.director.missing_nodes(names)), 1)
         self._check_alive()
+        self._confirm_live_url()
         connect_timeout = getattr(self.args, 'connect_timeout', 15.0)
         if not _wait(lambda: (self.director.link is not None and self.director.link.connected)
                      or bool(self._dead()), connect_timeout):
