@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from airpulse_bringup.flight.graph import graph_environment, pick_domain_id
+
 REPO = Path(__file__).resolve().parents[1]
 #: The real flight log shipped with the repo (examples/flight_logs/README.md).
 FLIGHT_LOG = REPO / 'examples' / 'flight_logs' / 'pitch_offset_trial2.csv.gz'
@@ -39,25 +41,19 @@ sys.addaudithook(_no_reads_outside_the_repo)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
 
-# Fast DDS default port mapping stays valid up to 232. AIRPULSE_TEST_DOMAINS=LOW-HIGH
-# confines one test run to its own range (several runs side by side on one machine).
-_DOMAIN_LOW, _DOMAIN_HIGH = (int(x) for x in os.environ.get('AIRPULSE_TEST_DOMAINS', '1-101').split('-'))
 _domain_counter = [0]
 
 
 def allocate_domain_id() -> int:
-    """A ROS_DOMAIN_ID for one graph: distinct per graph within a run, and
-    spread by process id so concurrent test runs are unlikely to collide."""
-    span = _DOMAIN_HIGH - _DOMAIN_LOW
+    """A ROS_DOMAIN_ID for one graph: distinct per graph within a run, in AIRPULSE_TEST_DOMAINS
+    (:func:`airpulse_bringup.flight.graph.pick_domain_id`)."""
     _domain_counter[0] += 1
-    return _DOMAIN_LOW + (os.getpid() * 7 + _domain_counter[0]) % span
+    return pick_domain_id(_domain_counter[0])
 
 
 def graph_env(domain_id: int, extra: dict | None = None) -> dict:
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(domain_id)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['PYTHONUNBUFFERED'] = '1'
+    """:func:`airpulse_bringup.flight.graph.graph_environment`, uncoloured logs, plus ``extra``."""
+    env = graph_environment(domain_id)
     env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
     if extra:
         env.update(extra)
@@ -113,7 +109,7 @@ class RosContext:
             try:
                 self.executor.remove_node(node)
                 node.destroy_node()
-            except Exception:
+            except RuntimeError:  # rclpy's InvalidHandle: destroyed with its context already
                 pass
         self.executor.shutdown()
         rclpy.try_shutdown(context=self.context)

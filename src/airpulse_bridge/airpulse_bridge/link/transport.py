@@ -224,8 +224,8 @@ class Link:
             return
         try:
             port.close()
-        except Exception:  # noqa: BLE001 - closing a dead port may fail in many ways
-            pass
+        except OSError as exc:  # a dead port or socket (SerialException is an OSError)
+            _log.debug('link %s: close: %s', self.spec.url, exc)
         self._notify(self._on_close, reason)
 
     def _run(self) -> None:

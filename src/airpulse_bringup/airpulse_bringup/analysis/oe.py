@@ -127,7 +127,7 @@ def _blas_thread_setters() -> list:
                     if hasattr(lib, get) and hasattr(lib, put):
                         _BLAS_SETTERS.append((getattr(lib, get), getattr(lib, put)))
                         break
-        except Exception:  # not Linux, or an unusual BLAS: leave threading alone
+        except OSError:  # not Linux, or a BLAS that cannot be loaded: leave threading alone
             pass
     return _BLAS_SETTERS
 

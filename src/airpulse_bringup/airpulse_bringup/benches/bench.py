@@ -6,10 +6,9 @@ they are compared to, never by timed assertions in tests.
 
 from __future__ import annotations
 
-import importlib
-import sys
+from airpulse_bringup.dispatch import Commands, Dispatcher
 
-BENCHMARKS: dict[str, tuple[str, str]] = {
+BENCHMARKS: Commands = {
     'estimator': ('airpulse_estimator.bench:main',
                   'Madgwick and Madgwick+RLS cost and accuracy vs imufusion and ahrs'),
     'cpg': ('airpulse_cpg.bench:main', 'servo/command timing jitter at 100 Hz and 1 kHz'),
@@ -22,20 +21,19 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
 }
 
 
+DISPATCHER = Dispatcher('airpulse bench', BENCHMARKS, 'usage: airpulse bench NAME [args...] | all',
+                        'benchmarks:', help_words=('-h', '--help', 'list'))
+
+
 def main(argv: list[str]) -> int:
-    if not argv or argv[0] in ('-h', '--help', 'list'):
-        print('usage: airpulse bench NAME [args...] | all\n\nbenchmarks:')
-        for name, (_, text) in BENCHMARKS.items():
-            print(f'  {name:<10} {text}')
+    if not argv or argv[0] in DISPATCHER.help_words:
+        print(DISPATCHER.usage())
         return 0
     names = list(BENCHMARKS) if argv[0] == 'all' else [argv[0]]
     status = 0
     for name in names:
-        if name not in BENCHMARKS:
-            print(f'airpulse bench: unknown benchmark {name!r}', file=sys.stderr)
+        if not DISPATCHER.known(name):
             return 2
-        module_name, func_name = BENCHMARKS[name][0].split(':')
-        func = getattr(importlib.import_module(module_name), func_name)
         print(f'== {name}: {BENCHMARKS[name][1]}', flush=True)
-        status |= int(func(argv[1:] if argv[0] != 'all' else []) or 0)
+        status |= DISPATCHER.run(name, argv[1:] if argv[0] != 'all' else [])
     return status

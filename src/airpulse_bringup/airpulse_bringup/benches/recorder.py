@@ -66,6 +66,7 @@ node.destroy_node(); rclpy.shutdown()
 _COUNTER = r'''
 import signal, sys
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 qos_name = sys.argv[1]
@@ -79,7 +80,7 @@ def cb(data):
 node.create_subscription(Imu, 'imu/data_raw', cb, qos, raw=True)
 try:
     rclpy.spin(node)
-except BaseException:
+except (KeyboardInterrupt, ExternalShutdownException):  # the bench's SIGINT ends the count
     pass
 print(f'COUNT {n[0]}', flush=True)
 '''

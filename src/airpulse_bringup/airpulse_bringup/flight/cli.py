@@ -1,17 +1,17 @@
 """The ``airpulse`` command: one entry point for every AirPulse tool.
 
-Each sub-command lives in its own module and is imported only when used, so
-``airpulse --help`` is fast and a broken optional tool cannot break the others.
-Every target is a ``main(argv: list[str]) -> int`` function.
+Each sub-command lives in its own module and is imported only when used
+(:class:`airpulse_bringup.dispatch.Dispatcher`, which ``airpulse bench`` uses too).
 """
 
 from __future__ import annotations
 
-import importlib
 import sys
 
+from airpulse_bringup.dispatch import Commands, Dispatcher
+
 # name -> (module:function, one-line help)
-COMMANDS: dict[str, tuple[str, str]] = {
+COMMANDS: Commands = {
     'sim': ('airpulse_bringup.flight.director:sim_main',
             'fly the simulated robot closed-loop (the main job)'),
     'fly': ('airpulse_bringup.flight.director:fly_main', 'fly the real board: the graph on --port URL'),
@@ -29,27 +29,16 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+DISPATCHER = Dispatcher('airpulse', COMMANDS, 'usage: airpulse COMMAND [args...]', 'commands:',
+                        "`airpulse COMMAND --help` for a command's options.")
+
+
 def usage() -> str:
-    width = max(len(n) for n in COMMANDS)
-    lines = ['usage: airpulse COMMAND [args...]', '', 'commands:']
-    lines += [f'  {n:<{width}}  {h}' for n, (_, h) in COMMANDS.items()]
-    lines += ['', "`airpulse COMMAND --help` for a command's options."]
-    return '\n'.join(lines)
+    return DISPATCHER.usage()
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ('-h', '--help', 'help'):
-        print(usage())
-        return 0
-    name, rest = argv[0], argv[1:]
-    if name not in COMMANDS:
-        print(f'airpulse: unknown command {name!r}\n\n{usage()}', file=sys.stderr)
-        return 2
-    target, _ = COMMANDS[name]
-    module_name, func_name = target.split(':')
-    func = getattr(importlib.import_module(module_name), func_name)
-    return int(func(rest) or 0)
+    return DISPATCHER.main(argv)
 
 
 if __name__ == '__main__':

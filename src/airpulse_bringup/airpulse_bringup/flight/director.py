@@ -191,22 +191,32 @@ def _director_class():
 
 
 def _spin_director(context):
-    """Create the director in ``context`` and spin it on a background thread."""
-    from rclpy.executors import SingleThreadedExecutor
+    """Create the director in ``context`` and spin it on a background thread with the nodes' own
+    loop (:func:`airpulse_ros.runner.spin`); returns (director, executor, thread, stop). An error
+    that ends the spin is printed and kept in ``director.spin_error`` (the flight checks it)."""
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from airpulse_ros.runner import spin
 
     director = _director_class()(context=context)
+    director.spin_error = None
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(director)
-    thread = threading.Thread(target=_spin_quietly, args=(executor,), daemon=True)
+    stop = threading.Event()
+
+    def run():
+        try:
+            spin(executor, context=context, stop=stop)
+        except ExternalShutdownException:  # the context was shut down under it: the flight is over
+            pass
+        except BaseException as exc:
+            director.spin_error = exc
+            print(f'airpulse: the flight director stopped spinning: {exc!r}', file=sys.stderr, flush=True)
+            raise
+
+    thread = threading.Thread(target=run, name='director', daemon=True)
     thread.start()
-    return director, executor, thread
-
-
-def _spin_quietly(executor):
-    try:
-        executor.spin()
-    except Exception:
-        pass
+    return director, executor, thread, stop
 
 
 def _wait(predicate, timeout: float, period: float = 0.05) -> bool:
@@ -487,7 +497,8 @@ class Flight:
                 print(f'  started {exe} (pid {node.proc.pid})', flush=True)
             self.context = rclpy.Context()
             rclpy.init(context=self.context, domain_id=self.domain_id)
-            self.director, self.director_executor, self.director_thread = _spin_director(self.context)
+            (self.director, self.director_executor, self.director_thread,
+             self.director_stop) = _spin_director(self.context)
 
     def _dead(self) -> list[str]:
         if self.args.composed:
@@ -496,6 +507,10 @@ class Flight:
         return [n.name for n in self.graph.dead()]
 
     def _check_alive(self):
+        error = getattr(self.director, 'spin_error', None)
+        if error is not None:
+            raise FlightError(f'the flight director stopped spinning ({error!r}); flight stopped, wings '
+                              'parked by the board watchdog', EXIT_NODE_DIED)
         dead = self._dead()
         if dead == ['sim_board']:
             # the board's side went away: what the flight sees is a lost link (as with a real
@@ -637,12 +652,13 @@ class Flight:
         codes = self.graph.stop_all(stop_order + ['recorder'])
         import rclpy
 
+        self.director_stop.set()
+        self.director_thread.join(timeout=5)
+        self.director_executor.shutdown(timeout_sec=2)
         try:
-            self.director_executor.shutdown(timeout_sec=2)
-            self.director_thread.join(timeout=5)
             self.director.destroy_node()
-        except Exception:
-            pass
+        except RuntimeError as exc:  # rclpy's InvalidHandle: gone with its context already
+            print(f'airpulse: destroying the flight director failed: {exc}', file=sys.stderr, flush=True)
         rclpy.try_shutdown(context=self.context)
         bad = {n: c for n, c in codes.items() if c not in (0, -2, 130, None)}
         if bad:

@@ -54,7 +54,7 @@ def config_file(name: str) -> Path:
         from ament_index_python.packages import get_package_share_directory
 
         candidates.append(Path(get_package_share_directory('airpulse_bringup')) / 'config' / f'{name}.yaml')
-    except Exception:
+    except (ImportError, LookupError, ValueError, OSError):  # not installed with colcon: the repo's file
         pass
     for path in candidates:
         if path.is_file():
@@ -62,9 +62,34 @@ def config_file(name: str) -> Path:
     raise FileNotFoundError(f'no params file {name}.yaml in ' + ', '.join(str(c.parent) for c in candidates))
 
 
-def pick_domain_id() -> int:
-    """A ROS_DOMAIN_ID for a new graph (1..101; Fast DDS's default port map)."""
-    return random.randint(1, 101)
+# Fast DDS's default port mapping stays valid up to domain 232; AIRPULSE_TEST_DOMAINS=LOW-HIGH confines
+# the graphs of one user (a test run, or `airpulse sim` without --domain-id) to a range of their own,
+# so several users of one machine never meet (docs/architecture.md, "Process models").
+DOMAINS_VARIABLE = 'AIRPULSE_TEST_DOMAINS'
+DEFAULT_DOMAINS = (1, 101)
+
+
+def domain_range(environ: dict | None = None) -> tuple[int, int]:
+    """(low, high) of the ROS_DOMAIN_IDs graphs may use: ``AIRPULSE_TEST_DOMAINS=LOW-HIGH``, else 1-101."""
+    text = (os.environ if environ is None else environ).get(DOMAINS_VARIABLE)
+    if not text:
+        return DEFAULT_DOMAINS
+    try:
+        low, high = (int(x) for x in text.split('-'))
+    except ValueError:
+        raise ValueError(f'{DOMAINS_VARIABLE}={text!r}: expected LOW-HIGH, e.g. 21-40') from None
+    if not 0 <= low < high <= 232:
+        raise ValueError(f'{DOMAINS_VARIABLE}={text!r}: expected 0 <= LOW < HIGH <= 232')
+    return low, high
+
+
+def pick_domain_id(index: int | None = None) -> int:
+    """A ROS_DOMAIN_ID for a new graph in :func:`domain_range`: random, or the ``index``-th of this
+    process (distinct per index within the range, spread by process id across processes)."""
+    low, high = domain_range()
+    if index is None:
+        return random.randint(low, high)
+    return low + (os.getpid() * 7 + index) % (high - low)
 
 
 def free_tcp_port() -> int:
@@ -74,6 +99,7 @@ def free_tcp_port() -> int:
 
 
 def graph_environment(domain_id: int, base: dict | None = None) -> dict:
+    """The environment of a graph's processes: its domain, discovery on loopback only, unbuffered output."""
     env = dict(os.environ if base is None else base)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['ROS_DOMAIN_ID'] = str(domain_id)
@@ -94,7 +120,7 @@ def executable_path(exe: str) -> Path:
         path = Path(get_package_prefix(pkg)) / 'lib' / pkg / exe
         if path.is_file():
             return path
-    except Exception:
+    except (ImportError, LookupError, ValueError, OSError):  # not installed with colcon: look on PATH
         pass
     found = shutil.which(exe)
     if found:
@@ -252,16 +278,18 @@ class ComposedGraph:
     def spin_in_background(self) -> None:
         # rclpy 9.1.2's EventsExecutor.spin() never fires timers when it runs on a
         # thread other than the main one; a spin_once loop does, at the same latency.
+        from airpulse_ros.runner import spin
+
         self._stop = threading.Event()
         realtime = self._realtime()
 
         def _spin(executor):
             if executor is self.executor and realtime is not None:
                 realtime.apply_thread(process_wide=True, label='the flight executor thread')
+            # the nodes' own loop (airpulse_ros.runner.spin): a failed take is not the end
             try:
-                while not self._stop.is_set() and self.context.ok():
-                    executor.spin_once(timeout_sec=0.1)
-            except BaseException as exc:  # reported by the flight director
+                spin(executor, context=self.context, stop=self._stop)
+            except BaseException as exc:  # reported by the flight director (dead())
                 if not self._stop.is_set():
                     self.error = exc
 
@@ -295,15 +323,15 @@ class ComposedGraph:
             if close is not None:
                 try:
                     close()
-                except Exception:
-                    pass
+                except (RuntimeError, OSError) as exc:  # the other nodes still stop
+                    print(f'airpulse: closing {node.get_name()} failed: {exc}', file=sys.stderr, flush=True)
         self.executor.shutdown(timeout_sec=5)
         self.tools_executor.shutdown(timeout_sec=5)
         for node in self.nodes.values():
             try:
                 node.destroy_node()
-            except Exception:
-                pass
+            except RuntimeError as exc:  # rclpy's InvalidHandle: destroyed with its context already
+                print(f'airpulse: destroying {node.get_name()} failed: {exc}', file=sys.stderr, flush=True)
         rclpy.try_shutdown(context=self.context)
         for thread in self._threads:
             thread.join(timeout=5)

@@ -292,11 +292,15 @@ class RecorderNode(Node):
         if self.stopped:
             return
         self.stopped = True
+        undestroyed = 0
         for sub, *_ in self._subs.values():
             try:
                 self.destroy_subscription(sub)
-            except Exception:
-                pass
+            except InvalidHandle:  # the context is shut down already; the bag still closes
+                undestroyed += 1
+        if undestroyed:
+            print(f'[recorder] {undestroyed} subscriptions were gone with the context', file=sys.stderr,
+                  flush=True)
         meta = self.bag.close()
         info = meta['rosbag2_bagfile_information']
         # the logger may be shut down already: plain stderr
