@@ -209,6 +209,9 @@ class PlantParams:
     # calibrated stroke-averaged moments [N m per rad or per unit A]:
     # (My/delta_s, My/A_s, Mx/delta_d, Mz/delta_d, Mx/A_d, Mz/A_d)
     effectiveness: tuple[float, ...] = (0.03, -0.03, 0.015, -0.004, -0.025, 0.0)
+    # IMU position in the body frame relative to the inertia table's origin [m] (the paper: "near
+    # the CG"); its lever arm adds w' x r + w x (w x r) to the measured specific force
+    imu_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     data_dir: Path | None = None
     servo_calibration: ServoCalibration = field(default_factory=ServoCalibration)
 
@@ -735,7 +738,8 @@ class Plant:
             inv = 1.0 / dt
             cdd = ((cdot[0] - pc[0]) * inv, (cdot[1] - pc[1]) * inv, (cdot[2] - pc[2]) * inv)
             wd = ((wx - omega_old[0]) * inv, (wy - omega_old[1]) * inv, (wz - omega_old[2]) * inv)
-            rho = (-cg[0], -cg[1], -cg[2])
+            io = p.imu_offset
+            rho = (io[0] - cg[0], io[1] - cg[1], io[2] - cg[2])
             t1 = _cross(wd, rho)
             t2 = _cross(omega, _cross(omega, rho))
             t3 = _cross(omega, cdot)      # rho' = -cdot

@@ -25,6 +25,8 @@ COMMANDS: Commands = {
                       'wingbeat phase-averaged waveform of a topic'),
     'identify': ('airpulse_bringup.analysis.identify:main', 'closed-loop continuous-time OE identification'),
     'compare': ('airpulse_bringup.analysis.compare:main', 'a simulated flight against a real one (twin fit)'),
+    'calibrate': ('airpulse_bringup.analysis.calibrate:main',
+                  "fit the plant's uncertain parameters to real flights (closed-loop replay)"),
     'bench': ('airpulse_bringup.benches.bench:main', 'benchmarks (`airpulse bench list`)'),
 }
 

@@ -1,0 +1,101 @@
+"""The in-process twin (analysis/twin.py) and airpulse calibrate: named parameters within physical
+bounds, the twin flies a replayed reference like the graph, and calibration recovers a parameter
+from a flight whose truth is known."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from airpulse_bridge.sim.plant import Plant, PlantParams
+from airpulse_bringup.analysis import calibrate as cal
+from airpulse_bringup.analysis import twin
+from tests.conftest import FLIGHT_LOG
+
+
+def test_parameters_are_named_bounded_and_mapped_onto_the_plant():
+    assert {p.name for p in twin.PARAMETERS} >= {'eff_pitch_offset', 'rot_damping_pitch', 'servo_tau',
+                                                   'servo_rate_max', 'cg_offset_x', 'imu_offset_x',
+                                                   'imu_mount_pitch_deg', 'accel_bias_x'}
+    base = PlantParams()
+    for p in twin.PARAMETERS:
+        assert p.low < p.high and p.meaning
+        assert p.low <= p.default(base) <= p.high, p.name          # the defaults lie within the bounds
+    q = twin.plant_params({'eff_pitch_offset': 0.05, 'rot_damping_pitch': 6e-3, 'servo_tau': 0.02,
+                           'cg_offset_x': 0.01, 'imu_offset_x': -0.02})
+    assert q.effectiveness[0] == 0.05 and q.effectiveness[1:] == base.effectiveness[1:]
+    assert q.rot_damping == (base.rot_damping[0], 6e-3, base.rot_damping[2]) and q.servo_tau == 0.02
+    assert q.ac[0] == pytest.approx(base.ac[0] - 0.01) and q.imu_offset == (-0.02, 0.0, 0.0)
+    assert twin.BY_NAME['cg_offset_x'].default(q) == pytest.approx(0.01)
+    with pytest.raises(ValueError, match='servo_tau'):
+        twin.plant_params({'servo_tau': 1.0})
+    with pytest.raises(ValueError, match='unknown parameter'):
+        twin.plant_params({'wing_colour': 1.0})
+
+
+def test_imu_lever_arm_adds_the_rigid_body_terms():
+    """An IMU r behind the origin feels -(w_y^2 + w_z^2) r_x more forward specific force on average
+    (the centripetal term of the wingbeat pitch swing)."""
+    means = {}
+    for rx in (0.0, -0.02):
+        plant = Plant(PlantParams(imu_offset=(rx, 0.0, 0.0)))
+        plant.reset(pitch=math.radians(-30.0))
+        fwd, w2 = [], []
+        for k in range(3000):
+            y = -math.radians(45.0) * math.sin(2 * math.pi * 3.25 * k * plant.p.dt)
+            plant.set_wing_targets(y, y)
+            plant.step()
+            fwd.append(plant.specific_force[0])
+            w2.append(plant.omega[1] ** 2 + plant.omega[2] ** 2)
+        means[rx] = (np.mean(fwd[500:]), np.mean(w2[500:]))
+    shift = means[-0.02][0] - means[0.0][0]
+    assert shift == pytest.approx(0.02 * means[0.0][1], rel=0.25)
+    assert shift > 0.5                                            # m/s^2: a real lever
+
+
+def _example_reference():
+    from airpulse_bringup.flight.replay import reference_from_log
+
+    return reference_from_log(FLIGHT_LOG)
+
+
+def test_twin_flies_the_replayed_reference_of_the_example_log():
+    """Measured: the in-process twin and the ROS graph (`airpulse sim --reference-from`) agree on
+    this replay to about 1 % fit and 0.1 g (graph: fit 8.9 %, |a| 2.06 +- 0.96 g, forward -0.10 g)."""
+    r = _example_reference()
+    times, levels = np.array(r.step_times), np.radians(r.step_pitch_deg)
+    f = twin.fly(lambda t: levels[np.searchsorted(times, t, 'right') - 1], r.duration_s,
+                 gains=(0.6, 0.55, 0.05), initial_pitch_deg=r.initial_pitch_deg)
+    assert len(f.t) == int(round(r.duration_s / 0.01)) and np.all(np.isfinite(f.pitch_slow))
+    late = (f.t > 10.5)
+    assert np.degrees(np.sqrt(np.mean((f.pitch_slow[late] - f.pitch_ref[late]) ** 2))) < 6.0   # tracking
+    mag = np.linalg.norm(f.accel, axis=1) / 9.80665
+    assert 1.5 < mag.mean() < 2.5 and 4.0 < f.power.mean() < 8.0
+    assert 20.0 < np.degrees(np.std(f.pitch)) < 35.0               # the wingbeat pitch swing
+
+
+def test_calibration_recovers_a_known_parameter():
+    """A 'real' flight flown by the twin with cg_offset_x = 15 mm: calibrating that parameter from
+    the default finds it again (held-out part included) and improves the fit."""
+    r = _example_reference()
+    truth = {'cg_offset_x': 0.015}
+    dur = 9.0
+    times, levels = np.array(r.step_times), np.radians(r.step_pitch_deg)
+    f = twin.fly(lambda t: levels[np.searchsorted(times, t, 'right') - 1], dur, gains=(0.6, 0.55, 0.05),
+                 values=truth, initial_pitch_deg=r.initial_pitch_deg)
+    trial = cal.Trial('synthetic', times, levels, dur, r.initial_pitch_deg, f.t, np.degrees(f.pitch_slow),
+                      f.t, f.accel, f.t, f.power)
+    res = cal.calibrate([trial], ('cg_offset_x',), split=0.6, gains=(0.6, 0.55, 0.05), max_evals=18)
+    assert res['values']['cg_offset_x'] == pytest.approx(0.015, abs=0.002)
+    before, after = res['before']['trials'][0], res['after']['trials'][0]
+    assert after['held_out']['pitch_fit_pct'] > max(95.0, before['held_out']['pitch_fit_pct'])
+    assert res['after']['cost'] < res['before']['cost']
+
+
+def test_calibrate_command_refuses_bad_options(capsys):
+    assert cal.main([str(FLIGHT_LOG), '--params', 'wing_colour']) == 2
+    assert 'wing_colour' in capsys.readouterr().err
+    assert cal.main([str(FLIGHT_LOG), '--split', '0.99']) == 2
+    assert '--split' in capsys.readouterr().err
