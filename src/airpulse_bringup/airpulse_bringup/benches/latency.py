@@ -56,7 +56,8 @@ NODE_COLUMNS = ('sim_board', 'board_bridge', 'estimator', 'attitude_controller',
 
 class CpuSampler:
     """CPU time [ns] of the run's node processes (or of this process), sampled every ``period``:
-    the sum of ``/proc/PID/task/*/schedstat`` over every thread, keyed by node name."""
+    ``/proc/PID/task/*/schedstat`` summed over every thread, and of the main thread alone (in a
+    node process the executor: the callbacks with rclpy's take and publish), keyed by node name."""
 
     def __init__(self, marker: str, composed: bool, period: float = 0.2):
         self.marker = marker          # a path every node process of the run has on its command line
@@ -75,18 +76,21 @@ class CpuSampler:
         self._thread.join(timeout=5)
 
     @staticmethod
-    def _cpu_ns(pid: int) -> int:
-        total = 0
+    def _cpu_ns(pid: int) -> tuple[int, int]:
+        total = main = 0
         try:
             for tid in os.listdir(f'/proc/{pid}/task'):
                 try:
                     with open(f'/proc/{pid}/task/{tid}/schedstat') as f:
-                        total += int(f.read().split()[0])
+                        ns = int(f.read().split()[0])
                 except (OSError, ValueError, IndexError):
-                    pass
+                    continue
+                total += ns
+                if tid == str(pid):
+                    main = ns
         except OSError:
             pass
-        return total
+        return total, main
 
     def _processes(self) -> dict[str, int]:
         found = {}
@@ -117,8 +121,9 @@ class CpuSampler:
             self.samples.append((time.monotonic_ns(), {k: self._cpu_ns(v) for k, v in pids.items()}))
             self._stop.wait(self.period)
 
-    def per_frame_ms(self, arrivals: np.ndarray, settle_ns: int = 1_000_000_000) -> dict[str, float]:
-        """CPU ms per IMU frame of each process between two samples inside the armed window."""
+    def per_frame_ms(self, arrivals: np.ndarray, settle_ns: int = 1_000_000_000) -> dict[str, list[float]]:
+        """CPU ms per IMU frame of each process (whole, main thread) between two samples inside
+        the armed window."""
         t0, t1 = arrivals.min() + settle_ns, arrivals.max()
         inside = [(t, cpu) for t, cpu in self.samples if t0 <= t <= t1]
         if len(inside) < 2:
@@ -127,11 +132,12 @@ class CpuSampler:
         frames = int(((arrivals >= ta) & (arrivals <= tb)).sum())
         if frames == 0:
             return {}
-        return {k: (b[k] - a[k]) / 1e6 / frames for k in b if k in a and b[k] >= a[k] > 0}
+        return {k: [(b[k][i] - a[k][i]) / 1e6 / frames for i in (0, 1)]
+                for k in b if k in a and b[k][0] >= a[k][0] > 0}
 
 
 def measure(composed: bool, imu_rate: int, cpg_mode: str, realtime: bool, duration: float,
-            work: Path) -> dict:
+            work: Path, domain_id: int | None = None, sets: tuple[str, ...] = ()) -> dict:
     from airpulse_bringup.flight.director import fly_graph
 
     model = 'composed' if composed else 'process'
@@ -140,12 +146,12 @@ def measure(composed: bool, imu_rate: int, cpg_mode: str, realtime: bool, durati
     bag = work / f'bag-{stem}'
     args = argparse.Namespace(
         duration=duration, channel='offset', profile=None, bag=bag,
-        no_record=True, no_report=True, report_dir=None, composed=composed, domain_id=None,
+        no_record=True, no_report=True, report_dir=None, composed=composed, domain_id=domain_id,
         no_realtime=not realtime,
         params_file=[], set=['sim_board.lockstep=false',  # a free-running board, as the real one
                              f'sim_board.imu_rate_hz={imu_rate}', f'board_bridge.latency_log={log}',
                              f'star_cpg.mode={cpg_mode}', f'star_cpg.servo_rate_hz={imu_rate}',
-                             f'estimator.constant_dt={1.0 / imu_rate}'])
+                             f'estimator.constant_dt={1.0 / imu_rate}', *sets])
     with CpuSampler(f'{bag}.logs', composed) as sampler:
         code = fly_graph(args, simulated=True, port=None)
     if code != 0 or not log.is_file():
@@ -213,6 +219,18 @@ def machine_baseline(seconds: float = 5.0, period: float = 1e-3, priority: int |
     return result
 
 
+def _cpu_split(name: str, value: list[float]) -> dict:
+    # the composed host's main thread is the flight director's, not an executor
+    return {'process': value[0]} if name == 'composed host' else {'executor': value[1], 'process': value[0]}
+
+
+def _cpu_cell(c: dict, name: str) -> str:
+    if name not in c:
+        return '-'
+    split = _cpu_split(name, c[name])
+    return ' / '.join(f'{v:.3f}' for v in (split.get('executor'), split['process']) if v is not None)
+
+
 def rows_json(results, floors) -> list[dict]:
     rows = []
     for realtime, f in floors:
@@ -226,7 +244,7 @@ def rows_json(results, floors) -> list[dict]:
         else:
             row.update(p50_ms=r['p50'], p99_ms=r['p99'], max_ms=r['max'], loss_pct=100 * r['loss'],
                        frames=r['n'], not_sent=r['gaps'], realtime_in_force=r['realtime'],
-                       cpu_ms_per_frame=r['cpu'])
+                       cpu_ms_per_frame={k: _cpu_split(k, v) for k, v in r['cpu'].items()})
         rows.append(row)
     return rows
 
@@ -237,6 +255,10 @@ def main(argv: list[str]) -> int:
     p.add_argument('--cases', default='all', help='comma-separated case indices (default all)')
     p.add_argument('--realtime', choices=('both', 'on', 'off'), default='both',
                    help='run each case with and without real-time scheduling (both)')
+    p.add_argument('--domain-id', type=int, default=None,
+                   help='ROS_DOMAIN_ID of every case (default: a random one per case)')
+    p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
+                   help='one more parameter override for every case (as airpulse sim --set)')
     p.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the table as JSON')
     args = p.parse_args(argv)
     cases = CASES if args.cases == 'all' else [CASES[int(i)] for i in args.cases.split(',')]
@@ -250,7 +272,8 @@ def main(argv: list[str]) -> int:
     with tempfile.TemporaryDirectory(prefix='airpulse-latency-') as tmp:
         for model, rate, mode in cases:
             for realtime in modes:
-                r = measure(model == 'composed', rate, mode, realtime, args.duration, Path(tmp))
+                r = measure(model == 'composed', rate, mode, realtime, args.duration, Path(tmp),
+                            args.domain_id, tuple(args.set))
                 results.append((model, rate, mode, realtime, r))
     floors.append((True, machine_baseline(priority=FLOOR_PRIORITY)))   # after: the load may have moved
     floors.append((False, machine_baseline()))
@@ -293,8 +316,8 @@ def main(argv: list[str]) -> int:
     console = Console(width=170)
     console.print(table)
 
-    cpu = Table(title='CPU per IMU frame [ms] of each process in the armed window (all threads: '
-                      'callbacks, rclpy, middleware)')
+    cpu = Table(title='CPU per IMU frame [ms] in the armed window: executor thread (callbacks with '
+                      "rclpy's take and publish) / whole process (with the middleware's threads)")
     columns = ['process model', 'IMU rate', 'CPG mode', 'scheduling', *NODE_COLUMNS, 'composed host']
     for col in columns:
         cpu.add_column(col)
@@ -303,7 +326,7 @@ def main(argv: list[str]) -> int:
             continue
         c = r['cpu']
         cpu.add_row(model, f'{rate} Hz', mode, 'realtime' if realtime else 'normal',
-                    *(f'{c[k]:.3f}' if k in c else '-' for k in (*NODE_COLUMNS, 'composed host')))
+                    *(_cpu_cell(c, k) for k in (*NODE_COLUMNS, 'composed host')))
     console.print(cpu)
     if args.json is not None:
         args.json.write_text(json.dumps(rows_json(results, floors), indent=1) + '\n')
