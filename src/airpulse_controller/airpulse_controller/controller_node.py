@@ -75,7 +75,7 @@ from airpulse_msgs.msg import AttitudeEstimate, AttitudeSetpoint, ControllerStat
 from airpulse_ros import COMMAND_QOS, STATE_QOS, ns_to_stamp, run_node, stamp_to_ns
 from airpulse_ros.identity import PublisherGate, create_identified_subscription
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
-from airpulse_ros.realtime import declare_realtime
+from airpulse_ros.realtime import declare_realtime, timer_callback
 
 DEG = math.pi / 180.0
 
@@ -284,7 +284,7 @@ class AttitudeControllerNode(Node):
         self.create_service(SetBool, 'arm', self._on_arm)
         self.realtime = declare_realtime(self, priority=44)   # applied by run_node / the composed graph
         self.create_subscription(LinkStatus, 'board/link', self._on_link, STATE_QOS)
-        self.create_timer(min(self.p['estimate_timeout'] / 2.0, 0.05), self._on_timer)
+        self.create_timer(min(self.p['estimate_timeout'] / 2.0, 0.05), timer_callback(self._on_timer))
         self.get_logger().info(
             f'channel {self.channel}: pitch Kp/Ki/Kd {self.p["pitch_kp"]}/{self.p["pitch_ki"]}/'
             f'{self.p["pitch_kd"]} on {self.p["pitch_feedback"]}, yaw Kp {self.p["yaw_kp"]}; '

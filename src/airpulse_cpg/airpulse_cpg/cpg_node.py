@@ -65,7 +65,7 @@ from airpulse_msgs.msg import CpgState, Modulation, ServoCommand
 from airpulse_ros import COMMAND_QOS, ns_to_stamp, run_node, stamp_to_ns
 from airpulse_ros.identity import PublisherGate, create_identified_subscription
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
-from airpulse_ros.realtime import declare_realtime
+from airpulse_ros.realtime import declare_realtime, timer_callback
 
 DEG = math.pi / 180.0
 MODES = ('slaved', 'timer')
@@ -172,6 +172,12 @@ class StarCpgNode(Node):
         self._last_step_ns: int | None = None
         self._h = 1.0 / self.rate_hz
 
+        # the two outputs are pre-built (check_fields off: every value set is a finite float or a
+        # bounded int) and refilled per step; publish() serialises at once, so reuse is safe
+        self._cmd = ServoCommand(check_fields=False)
+        self._cmd.header.frame_id = 'base_link'
+        self._state = CpgState(check_fields=False)
+        self._state.header.frame_id = 'base_link'
         self.servo_pub = self.create_publisher(ServoCommand, 'servo/command', COMMAND_QOS)
         self.state_pub = self.create_publisher(CpgState, 'cpg/state', COMMAND_QOS)
         self.foreign_messages = 0
@@ -179,7 +185,7 @@ class StarCpgNode(Node):
         create_identified_subscription(self, Modulation, 'control/modulation', self._on_modulation,
                                        COMMAND_QOS)
         timer_hz = self.rate_hz if self.mode == 'timer' else min(self.rate_hz, 200.0)
-        self.timer = self.create_timer(1.0 / timer_hz, self._on_timer)
+        self.timer = self.create_timer(1.0 / timer_hz, timer_callback(self._on_timer))
         self.get_logger().info(
             f'mode {self.mode} at {self.rate_hz:g} Hz, {p["law"]} law, smoothing {self.cpg.left.smoothing} '
             f'(f_c {p["filter_cutoff_hz"]:g} Hz), |A| <= {p["a_max"]:g}, timeout '
@@ -198,6 +204,9 @@ class StarCpgNode(Node):
         return self.get_clock().now().nanoseconds
 
     def _valid(self, m: Modulation) -> str | None:
+        if m.armed and m.frequency > 0.0 and 0.0 <= m.amplitude <= math.pi / 2.0 and math.isfinite(
+                m.delta_left + m.delta_right + m.a_left + m.a_right + m.frequency):
+            return None   # the common case at once: a sum is finite only if every term is
         values = {'delta_left': m.delta_left, 'delta_right': m.delta_right, 'a_left': m.a_left,
                   'a_right': m.a_right, 'amplitude': m.amplitude, 'frequency': m.frequency}
         for name, v in values.items():
@@ -310,22 +319,22 @@ class StarCpgNode(Node):
             self.servo_limited_count += 1
             self.get_logger().warning(f'stroke angle beyond the servo limits, clamped '
                                       f'({self.servo_limited_count} steps so far)', throttle_duration_sec=1.0)
-        stamp = ns_to_stamp(max(now, 0))
-        cmd = ServoCommand()
-        cmd.header.stamp = stamp
-        cmd.header.frame_id = 'base_link'
+        sec, nanosec = divmod(max(now, 0), 1_000_000_000)
+        cmd = self._cmd
+        stamp = cmd.header.stamp
+        stamp.sec, stamp.nanosec = sec, nanosec
         cmd.source_stamp = self._source_stamp
         cmd.sequence = self.sequence
         self.sequence = (self.sequence + 1) % _U32
-        cmd.angle = angles
-        cmd.pulse_us = pulses
+        cmd.angle[0], cmd.angle[1] = angles
+        cmd.pulse_us[0], cmd.pulse_us[1] = pulses
         cmd.armed = self.armed
         self.servo_pub.publish(cmd)
 
         left, right = self.cpg.left.state, self.cpg.right.state
-        s = CpgState()
-        s.header.stamp = stamp
-        s.header.frame_id = 'base_link'
+        s = self._state
+        stamp = s.header.stamp
+        stamp.sec, stamp.nanosec = sec, nanosec
         s.phase_left, s.phase_right = left.phase, right.phase
         s.phase_rate_left, s.phase_rate_right = left.phase_rate, right.phase_rate
         s.stroke_left, s.stroke_right = float(y[0]), float(y[1])

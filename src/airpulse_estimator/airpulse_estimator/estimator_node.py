@@ -71,7 +71,7 @@ from airpulse_estimator.madgwick import AttitudeEstimator
 from airpulse_msgs.msg import AttitudeEstimate, CpgState
 from airpulse_ros import COMMAND_QOS, SENSOR_QOS, run_node
 from airpulse_ros.params import Param, declare_parameters
-from airpulse_ros.realtime import declare_realtime
+from airpulse_ros.realtime import declare_realtime, timer_callback
 
 DEG = math.pi / 180.0
 
@@ -195,7 +195,7 @@ class EstimatorNode(Node):
             self.create_subscription(MagneticField, 'imu/mag', self.on_mag, SENSOR_QOS)
         self.create_subscription(CpgState, 'cpg/state', self.on_cpg, COMMAND_QOS)
         self.create_subscription(FluidPressure, 'baro/pressure', self.on_baro, SENSOR_QOS)
-        self.create_timer(p['diagnostics_period'], self.publish_diagnostics)
+        self.create_timer(p['diagnostics_period'], timer_callback(self.publish_diagnostics))
         self.add_post_set_parameters_callback(self._on_params)
         self.get_logger().info(
             f'estimator: {"9" if p["use_mag"] else "6"}-axis Madgwick gain {p["gain"]:g}, '
@@ -292,6 +292,8 @@ class EstimatorNode(Node):
         att.gyro_saturated = core.gyro_saturated
         self.pub_att.publish(att)
 
+        if not self.pub_imu.get_subscription_count():
+            return   # imu/data has no reader (the flight path needs attitude only): not built
         out = self._imu_out
         out.header.stamp = st
         out.header.frame_id = frame

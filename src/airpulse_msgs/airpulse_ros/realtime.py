@@ -32,6 +32,7 @@ from __future__ import annotations
 import ctypes
 import errno
 import gc
+import inspect
 import os
 import resource
 import threading
@@ -289,6 +290,22 @@ class Realtime:
         gc.collect()
 
 
+def timer_callback(callback: Callable[[], None]) -> Callable[[], None]:
+    """``callback`` (a bound method) as rclpy's EventsExecutor calls a timer cheaply.
+
+    At every tick the executor asks ``inspect.signature(callback)`` whether it wants a
+    ``TimerInfo``; for a bound method that means the function's signature and then a copy
+    without ``self`` (about 7 us per tick on the development VM). A plain function carrying
+    a ready ``__signature__`` (no parameters) is answered at once.
+    """
+    def tick() -> None:
+        callback()
+
+    tick.__signature__ = inspect.Signature()
+    tick.__name__ = getattr(callback, '__name__', 'tick')
+    return tick
+
+
 def declare_realtime(node, priority: int, reader_priority: int | None = None) -> Realtime:
     """Declare the ``realtime`` section on ``node`` (range-checked as every parameter) and
     return its :class:`Realtime`; with ``gc: freeze`` the node gets the collection timer."""
@@ -298,7 +315,7 @@ def declare_realtime(node, priority: int, reader_priority: int | None = None) ->
     logger = node.get_logger()
     rt = Realtime(settings_from(values), logger.info, logger.warning)
     if rt.settings.enabled and rt.settings.gc == 'freeze':
-        node.create_timer(rt.settings.gc_period, rt.collect)
+        node.create_timer(rt.settings.gc_period, timer_callback(rt.collect))
     return rt
 
 

@@ -70,7 +70,7 @@ from airpulse_bridge.link.transport import DEFAULT_BAUDRATE, Link, parse_port_ur
 from airpulse_msgs.msg import LinkStatus, PowerStatus, RcStatus, ServoCommand
 from airpulse_ros import COMMAND_QOS, SENSOR_QOS, STATE_QOS, run_node
 from airpulse_ros.params import Param, declare_parameters
-from airpulse_ros.realtime import declare_realtime
+from airpulse_ros.realtime import declare_realtime, timer_callback
 from airpulse_ros.stamps import ns_to_stamp, stamp_to_ns
 
 HOST_FIRMWARE = 'airpulse-host'
@@ -198,10 +198,11 @@ class BoardBridge(Node):
             t = getattr(self, name, None)
             if t is not None:
                 self.destroy_timer(t)
-        self._hb_timer = self.create_timer(self.p['heartbeat_period'], self._send_heartbeat)
+        self._hb_timer = self.create_timer(self.p['heartbeat_period'], timer_callback(self._send_heartbeat))
         watch = min(0.05, self.p['connection_timeout'] / 4, self.p['status_period'])
-        self._watch_timer = self.create_timer(watch, self._watch)
-        self._diag_timer = self.create_timer(self.p['diagnostics_period'], self._publish_diagnostics)
+        self._watch_timer = self.create_timer(watch, timer_callback(self._watch))
+        self._diag_timer = self.create_timer(self.p['diagnostics_period'],
+                                             timer_callback(self._publish_diagnostics))
 
     def _on_params(self, changes) -> None:
         retime = False
