@@ -198,14 +198,14 @@ def test_rls_regressor_phase_from_the_cpg_when_fresh_and_armed(harness):
     cpg.phase_rate_left = cpg.phase_rate_right = 2 * math.pi * 3.25
     cpg.armed = True
     h.cpg_pub.publish(cpg)
-    assert h.ros.spin_until(lambda: h.node._cpg is not None, 5.0)
+    assert h.ros.spin_until(lambda: h.node.inputs.cpg is not None, 5.0)
     t += 10_000_000
     att = h.send(h.imu_msg(t))
     assert att.rls_adaptive
     assert h.node.counters()['cpg_phase_used'] == 1
     cpg.armed = False          # wings parked: no wingbeat to regress on -> fixed regressor
     h.cpg_pub.publish(cpg)
-    assert h.ros.spin_until(lambda: h.node._cpg is not None and not h.node._cpg[3], 5.0)
+    assert h.ros.spin_until(lambda: h.node.inputs.cpg is not None and not h.node.inputs.cpg[3], 5.0)
     t += 10_000_000
     assert not h.send(h.imu_msg(t)).rls_adaptive
     cpg.phase_left = math.nan  # a non-finite CPG state is ignored and counted
@@ -238,7 +238,7 @@ def test_altitude_above_the_start_up_level(harness):
         msg.fluid_pressure = 100_000.0 if k < 5 else 99_900.0
         h.baro_pub.publish(msg)
         if k < 5:   # best-effort QoS: pace the warm-up so no sample is overwritten in the queue
-            assert h.ros.spin_until(lambda n=k + 1: h.node.baro._n == n, 5.0)
+            assert h.ros.spin_until(lambda n=k + 1: h.node.inputs.baro_samples == n, 5.0)
     assert h.ros.spin_until(lambda: len(h.alt) >= 2, 5.0)
     assert h.alt[0].point.z == pytest.approx(0.0)
     assert h.alt[-1].point.z == pytest.approx(8.4, abs=0.1)
@@ -259,7 +259,7 @@ def test_marg_with_mounting_uses_the_magnetometer(harness):
     mag = MagneticField()
     mag.magnetic_field.x, mag.magnetic_field.y, mag.magnetic_field.z = to_sensor(mag_b)
     h.mag_pub.publish(mag)
-    assert h.ros.spin_until(lambda: h.node._mag is not None, 5.0)
+    assert h.ros.spin_until(lambda: h.node.inputs.mag_field is not None, 5.0)
     att = h.send(h.imu_msg(T0_NS, accel=to_sensor(acc_b)))
     assert (att.roll, att.pitch, att.yaw) == pytest.approx((0.05, -0.3, 0.8), abs=1e-6)
     assert att.header.frame_id == 'base_link'

@@ -127,7 +127,7 @@ def test_params_file_and_overrides(tmp_path, capsys):
 @pytest.mark.parametrize('args, message', [
     (['-p', 'gain:=-1'], "'gain' = -1.0 is out of range"),
     (['-p', 'nope:=1'], 'NAME one of'),
-    (['-p', 'use_mag:=3'], 'expected a bool'),
+    (['-p', 'use_mag:=3'], 'allowed: a bool'),
 ])
 def test_bad_parameters_are_refused(tmp_path, capsys, args, message):
     make_bag(tmp_path / 'flight', seconds=0.2, with_cpg=False)

@@ -1,6 +1,8 @@
 """``estimator``: the board's attitude estimator (Madgwick + wingbeat RLS) as a ROS 2 node.
 
-Thin layer over the ROS-free core :class:`airpulse_estimator.madgwick.AttitudeEstimator`
+Thin layer over the ROS-free core :class:`airpulse_estimator.core.EstimatorCore`, which
+owns the attitude estimator (:class:`airpulse_estimator.madgwick.AttitudeEstimator`), the
+input freshness and the RLS phase source, and which ``airpulse estimate`` replays offline
 (paper appendix "State estimation and PID tuning": 6-axis Madgwick at 100 Hz,
 yaw zero at start-up; Methods "Online pitch estimation using recursive least
 squares": the slow pitch c of y = a sin(phi) + b cos(phi) + c, with the
@@ -59,15 +61,13 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 
-from airpulse_estimator.altitude import BaroAltitude
-from airpulse_estimator.madgwick import AttitudeEstimator
+from airpulse_estimator.core import EstimatorCore
 from airpulse_msgs.msg import AttitudeEstimate, CpgState
 from airpulse_ros import COMMAND_QOS, SENSOR_QOS, run_node
 from airpulse_ros.params import Param, declare_parameters
@@ -161,23 +161,10 @@ class EstimatorNode(Node):
         p = declare_parameters(self, PARAMETERS)
         self.realtime = declare_realtime(self, priority=43)   # applied by run_node / the composed graph
         self.p = p
-        self.core = AttitudeEstimator(
-            gain=p['gain'], zeta=p['zeta'], use_mag=p['use_mag'], world_frame=p['world_frame'],
-            constant_dt=p['constant_dt'], sensor_to_body_rpy_deg=tuple(p['sensor_to_body_rpy_deg']),
-            mag_bias=(p['mag_bias_x'], p['mag_bias_y'], p['mag_bias_z']),
-            gyro_saturation=p['gyro_saturation_deg_s'] * DEG, max_dt=p['max_dt'],
-            time_jump_reset=p['time_jump_reset'], max_stamp_lead=p['max_stamp_lead'],
-            rls_pitch=p['rls_pitch'], rls_roll=p['rls_roll'],
-            rls_frequency_hz=p['rls_frequency_hz'], rls_forgetting=p['rls_forgetting'],
-            rls_p0=p['rls_p0'], rls_p_max=p['rls_p_max'])
-        self.baro = BaroAltitude(p['baro_reference_samples'])
+        self.inputs = EstimatorCore.from_params(p)   # freshness and phase source, on receive times
+        self.core = self.inputs.estimator
         self._cov_diag = p['orientation_stddev'] ** 2
-        self._mag = None            # (x, y, z) in the message's units (tesla)
-        self._mag_rx = 0.0          # monotonic receive time [s]
-        self._cpg = None            # (mean phase, mean rate, stamp s, armed)
-        self._cpg_rx = 0.0
-        self._cpg_used = 0
-        self._bad_msgs = 0
+        self._bad_msgs = 0          # non-finite covariances (the core counts its own inputs)
         self._last_report: dict[str, int] = {}
         self._mounting = self.core.mounting
         self._body_frame = p['body_frame_id']
@@ -206,52 +193,33 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------------ parameters at run time
     def _on_params(self, params) -> None:
         for prm in params:
-            if prm.name == 'gain':
-                self.core.filter.gain = float(prm.value)
-            elif prm.name == 'zeta':
-                self.core.filter.zeta = float(prm.value)
-            elif prm.name == 'orientation_stddev':
+            if prm.name == 'orientation_stddev':
                 self._cov_diag = float(prm.value) ** 2
-            elif prm.name == 'rls_frequency_hz':
-                self.core.rls.set_frequency(float(prm.value))
+            self.inputs.set_parameter(prm.name, prm.value)
             self.p[prm.name] = prm.value
 
     # ------------------------------------------------------------------ inputs
+    # receive times: the node clock at the callback, the clock of the stamps (docs/architecture.md, "Time")
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def on_mag(self, msg: MagneticField) -> None:
         f = msg.magnetic_field
-        self._mag = (f.x, f.y, f.z)
-        self._mag_rx = time.monotonic()
+        self.inputs.on_mag((f.x, f.y, f.z), self._now())
 
     def on_cpg(self, msg: CpgState) -> None:
-        phase = 0.5 * (msg.phase_left + msg.phase_right)
-        rate = 0.5 * (msg.phase_rate_left + msg.phase_rate_right)
-        if not (math.isfinite(phase) and math.isfinite(rate)):
-            self._bad_msgs += 1
-            return
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        self._cpg = (phase, rate, stamp, bool(msg.armed))
-        self._cpg_rx = time.monotonic()
+        st = msg.header.stamp
+        self.inputs.on_cpg(msg.phase_left, msg.phase_right, msg.phase_rate_left, msg.phase_rate_right,
+                           st.sec + st.nanosec * 1e-9, msg.armed, self._now())
 
     def on_baro(self, msg: FluidPressure) -> None:
-        alt = self.baro.update(msg.fluid_pressure)
-        if alt is None or not math.isfinite(alt):
+        alt = self.inputs.on_baro(msg.fluid_pressure)
+        if alt is None:
             return
         out = PointStamped()
         out.header = msg.header
         out.point.z = alt
         self.pub_alt.publish(out)
-
-    def _phase(self, t: float) -> float | None:
-        cpg = self._cpg
-        if cpg is None or not self.p['rls_use_cpg_phase']:
-            return None
-        timeout = self.p['rls_cpg_timeout']
-        if time.monotonic() - self._cpg_rx > timeout or not cpg[3]:
-            return None
-        phase, rate, stamp, _ = cpg
-        lead = min(max(t - stamp, -timeout), timeout)   # extrapolate to the IMU stamp (bounded)
-        self._cpg_used += 1
-        return phase + rate * lead
 
     def on_imu(self, msg: Imu) -> None:
         st = msg.header.stamp
@@ -260,13 +228,8 @@ class EstimatorNode(Node):
         a = msg.linear_acceleration
         gyro = (w.x, w.y, w.z)
         accel = (a.x, a.y, a.z)
-        mag = None
-        if self.core.use_mag and self._mag is not None \
-                and time.monotonic() - self._mag_rx <= self.p['mag_timeout']:
-            mag = self._mag
         core = self.core
-        now = self.get_clock().now().nanoseconds * 1e-9
-        if not core.update(t, gyro, accel, mag, self._phase(t), now):
+        if not self.inputs.on_imu(t, gyro, accel, self._now()):
             return
         frame = self._body_frame or msg.header.frame_id
         qw, qx, qy, qz = core.q
@@ -337,10 +300,8 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def counters(self) -> dict[str, int]:
-        c = self.core.counters
-        c['cpg_phase_used'] = self._cpg_used
-        c['baro_rejected'] = self.baro.rejected
-        c['dropped_nonfinite_msgs'] = self._bad_msgs
+        c = self.inputs.counters
+        c['dropped_nonfinite_msgs'] += self._bad_msgs
         return c
 
     def publish_diagnostics(self) -> None:

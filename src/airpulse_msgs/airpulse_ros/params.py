@@ -1,6 +1,6 @@
 """Parameters declared with descriptors and checked at start-up.
 
-Architecture note, "Conventions": every parameter is declared with a
+docs/architecture.md, "Parameters": every parameter is declared with a
 descriptor (range, read-only where a change at run time is unsafe); a value
 outside its range stops the node at start-up with a message naming the
 parameter, the value and the range. At run time rclpy itself refuses a
@@ -144,22 +144,76 @@ def declare_parameters(node, params: Sequence[Param]) -> dict[str, Any]:
     return values
 
 
+def coerce(p: Param, value: Any) -> Any:
+    """A person typing ``servo_rate_hz:=1000`` means 1000.0: an integer (or integer list) given for a
+    floating-point parameter becomes a float (list); anything else is returned as it is."""
+    if isinstance(p.default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if (isinstance(p.default, (list, tuple)) and p.default and isinstance(p.default[0], float)
+            and isinstance(value, (list, tuple)) and value
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
+        return [float(v) for v in value]
+    return value
+
+
 def _coerce_integer_override(node, p: Param) -> None:
-    """A person typing ``servo_rate_hz:=1000`` means 1000.0: accept an integer
-    (or integer list) given for a floating-point parameter instead of refusing it
-    as the wrong type."""
+    """:func:`coerce` a command-line or params-file override before rclpy types it."""
     overrides = getattr(node, '_parameter_overrides', None)
     if not overrides or p.name not in overrides:
         return
     from rclpy.parameter import Parameter
 
     given = overrides[p.name].value
-    if isinstance(p.default, float) and isinstance(given, int) and not isinstance(given, bool):
-        overrides[p.name] = Parameter(p.name, Parameter.Type.DOUBLE, float(given))
-    elif (isinstance(p.default, (list, tuple)) and p.default and isinstance(p.default[0], float)
-          and isinstance(given, (list, tuple)) and given
-          and all(isinstance(v, int) and not isinstance(v, bool) for v in given)):
-        overrides[p.name] = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in given])
+    value = coerce(p, given)
+    if value is given:
+        return
+    kind = Parameter.Type.DOUBLE_ARRAY if isinstance(value, list) else Parameter.Type.DOUBLE
+    overrides[p.name] = Parameter(p.name, kind, value)
+
+
+def params_file_section(path: str, node_name: str) -> dict[str, Any]:
+    """The ``ros__parameters`` a ROS 2 params file gives node ``node_name`` (``/**`` first, then the
+    node's own section, as rcl applies them). OSError or yaml.YAMLError for an unreadable file."""
+    import yaml
+
+    with open(path, encoding='utf-8') as fh:
+        doc = yaml.safe_load(fh) or {}
+    values: dict[str, Any] = {}
+    if isinstance(doc, dict):
+        for key in ('/**', node_name, '/' + node_name):
+            section = doc.get(key)
+            if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
+                values.update(section['ros__parameters'])
+    return values
+
+
+def resolve_parameters(node_name: str, params: Sequence[Param], params_file: str | None = None,
+                       overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The values :func:`declare_parameters` would give node ``node_name`` without a ROS graph:
+    defaults <- the params file's section <- ``overrides``; each :func:`coerce`d, type- and
+    range-checked (:class:`ParameterRangeError` naming the parameter, the value and the range).
+    Names the table does not know are ignored in the file and refused in ``overrides``."""
+    table = {p.name: p for p in params}
+    values = {name: p.default for name, p in table.items()}
+    if params_file:
+        for name, value in params_file_section(params_file, node_name).items():
+            if name in table:
+                values[name] = value
+    for name, value in (overrides or {}).items():
+        if name not in table:
+            raise ParameterRangeError(node_name, name, value, 'a parameter name, one of ' + ', '.join(table))
+        values[name] = value
+    for name, value in values.items():
+        p = table[name]
+        value = values[name] = coerce(p, value)
+        default = p.default
+        if type(value) is not type(default) and not (isinstance(default, (list, tuple))
+                                                     and isinstance(value, (list, tuple))):
+            raise ParameterRangeError(node_name, name, value, f'a {type(default).__name__}')
+        problem = p.check(value)
+        if problem is not None:
+            raise ParameterRangeError(node_name, name, value, problem)
+    return values
 
 
 def _override_value(node, name: str) -> Any:

@@ -31,7 +31,13 @@ OUTPUT
 
 Parameters: the node's (``estimator_node.PARAMETERS``) with their defaults,
 overridden by the ``estimator`` section of ``--params-file`` (ROS 2 params-file
-format) and by ``-p name:=value``; each is range-checked like the node does.
+format) and by ``-p name:=value``; each is coerced and range-checked by the
+node's own code (:func:`airpulse_ros.params.resolve_parameters`).
+
+The run is the node's own code path: :class:`airpulse_estimator.core.EstimatorCore`
+built by its ``from_params``, fed in receive order with the bag's log times as
+receive times, so the magnetometer and CPG freshness are decided as the node
+decided them (docs/architecture.md, "Time").
 """
 
 from __future__ import annotations
@@ -58,7 +64,6 @@ CSV_COLUMNS = ('t', 'roll', 'pitch', 'yaw', 'roll_rate', 'pitch_rate', 'yaw_rate
                'qw', 'qx', 'qy', 'qz', 'altitude')
 LEGACY_COLUMNS = ('legacy_pitch', 'legacy_pitch_slow', 'legacy_roll', 'legacy_roll_slow')
 
-DEG = math.pi / 180.0
 
 
 # --------------------------------------------------------------------------- parameters
@@ -68,68 +73,40 @@ def parameter_table():
     return {p.name: p for p in PARAMETERS}
 
 
-def _parse_value(text: str) -> Any:
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError:
-        return text
-
-
 def resolve_parameters(params_file: str | None = None, overrides: list[str] | None = None,
                        node_name: str = 'estimator') -> dict[str, Any]:
-    """The node's parameters: defaults <- params file section <- ``name:=value`` overrides."""
+    """The node's parameters: defaults <- params file section <- ``name:=value`` overrides, resolved,
+    coerced and range-checked by :func:`airpulse_ros.params.resolve_parameters` as the node's are."""
+    from airpulse_ros.params import ParameterRangeError
+    from airpulse_ros.params import resolve_parameters as resolve
+
     table = parameter_table()
-    values = {name: p.default for name, p in table.items()}
-    if params_file:
-        try:
-            doc = yaml.safe_load(Path(params_file).read_text()) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            raise AnalysisError(f'--params-file {params_file}: {exc}') from None
-        for key in ('/**', node_name, '/' + node_name):
-            section = (doc.get(key) or {}).get('ros__parameters') or {} if isinstance(doc, dict) else {}
-            for name, value in section.items():
-                if name in table:
-                    values[name] = value
+    given: dict[str, Any] = {}
     for item in overrides or []:
         name, sep, text = item.partition(':=')
         if not sep:
             name, sep, text = item.partition('=')
         if not sep or name not in table:
             raise AnalysisError(f'-p {item!r}: expected NAME:=VALUE with NAME one of {", ".join(table)}')
-        values[name] = _parse_value(text)
-    for name, value in values.items():
-        p = table[name]
-        default = p.default
-        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-            values[name] = value
-        if type(value) is not type(default) and not (isinstance(default, list) and isinstance(value, list)):
-            raise AnalysisError(f'parameter {name!r} = {value!r}: expected a {type(default).__name__}')
-        problem = p.check(value)
-        if problem is not None:
-            raise AnalysisError(f'parameter {name!r} = {value!r} is out of range; allowed: {problem}')
-    return values
-
-
-def make_estimator(p: dict[str, Any]):
-    from airpulse_estimator.madgwick import AttitudeEstimator
-
-    return AttitudeEstimator(
-        gain=p['gain'], zeta=p['zeta'], use_mag=p['use_mag'], world_frame=p['world_frame'],
-        constant_dt=p['constant_dt'],
-        sensor_to_body_rpy_deg=tuple(float(v) for v in p['sensor_to_body_rpy_deg']),
-        mag_bias=(p['mag_bias_x'], p['mag_bias_y'], p['mag_bias_z']),
-        gyro_saturation=p['gyro_saturation_deg_s'] * DEG, max_dt=p['max_dt'],
-        time_jump_reset=p['time_jump_reset'], rls_pitch=p['rls_pitch'], rls_roll=p['rls_roll'],
-        rls_frequency_hz=p['rls_frequency_hz'], rls_forgetting=p['rls_forgetting'],
-        rls_p0=p['rls_p0'], rls_p_max=p['rls_p_max'])
+        try:
+            given[name] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            given[name] = text
+    try:
+        return resolve(node_name, list(table.values()), params_file, given)
+    except (OSError, yaml.YAMLError) as exc:
+        raise AnalysisError(f'--params-file {params_file}: {exc}') from None
+    except ParameterRangeError as exc:
+        raise AnalysisError(str(exc)) from None
 
 
 # --------------------------------------------------------------------------- inputs
 @dataclass
 class EstimatorInput:
-    """A flight's estimator inputs, time-ordered events: ('imu', t, gyro, accel, frame, stamp_ns),
-    ('mag', t, xyz), ('cpg', t, phase, rate, armed), ('baro', t, pressure, stamp_ns)."""
+    """A flight's estimator inputs in receive order, each with its receive time ``rx`` [s] (a bag's
+    log time; a legacy log's time): ('imu', rx, t, gyro, accel, frame, stamp_ns), ('mag', rx, xyz),
+    ('cpg', rx, t, phase_left, phase_right, rate_left, rate_right, armed), ('baro', rx, pressure,
+    stamp_ns); ``t`` is the header stamp [s]."""
 
     events: list[tuple]
     source: str
@@ -151,7 +128,7 @@ def read_legacy(log: LegacyLog, unwrap: bool = True) -> EstimatorInput:
                      '(--no-unwrap keeps it as logged)')
     from airpulse_bringup.analysis.import_csv import IMU_FRAME_ID
 
-    events = [('imu', ti, tuple(g), tuple(a), IMU_FRAME_ID, int(round(ti * 1e9)))
+    events = [('imu', ti, ti, tuple(g), tuple(a), IMU_FRAME_ID, int(round(ti * 1e9)))
               for ti, g, a in zip(t.tolist(), gyro.tolist(), acc.tolist(), strict=True)]
     legacy = {}
     for key, fn in (('legacy_pitch', log.body_pitch_rad), ('legacy_pitch_slow', log.rls_pitch_rad),
@@ -169,25 +146,25 @@ def read_bag(log: FlightLog) -> EstimatorInput:
     wanted = [n for n in ('imu/data_raw', 'imu/mag', 'cpg/state', 'baro/pressure') if log.rows(n)]
     events: list[tuple] = []
     skipped = 0
-    for topic, msg, _log_ns in log.messages:
+    for topic, msg, log_ns in log.messages:
+        rx = log_ns * 1e-9   # the recorder's receive time stands for the estimator's
         try:
             if topic == 'imu/data_raw':
                 st = msg.header.stamp
                 w, a = msg.angular_velocity, msg.linear_acceleration
-                events.append(('imu', stamp_s(st), (float(w.x), float(w.y), float(w.z)),
+                events.append(('imu', rx, stamp_s(st), (float(w.x), float(w.y), float(w.z)),
                                (float(a.x), float(a.y), float(a.z)), str(msg.header.frame_id),
                                st.sec * 1_000_000_000 + st.nanosec))
             elif topic == 'imu/mag':
                 f = msg.magnetic_field
-                events.append(('mag', stamp_s(msg.header.stamp), (float(f.x), float(f.y), float(f.z))))
+                events.append(('mag', rx, (float(f.x), float(f.y), float(f.z))))
             elif topic == 'cpg/state':
-                events.append(('cpg', stamp_s(msg.header.stamp),
-                               0.5 * (msg.phase_left + msg.phase_right),
-                               0.5 * (msg.phase_rate_left + msg.phase_rate_right), bool(msg.armed)))
+                events.append(('cpg', rx, stamp_s(msg.header.stamp), float(msg.phase_left),
+                               float(msg.phase_right), float(msg.phase_rate_left),
+                               float(msg.phase_rate_right), bool(msg.armed)))
             elif topic == 'baro/pressure':
                 st = msg.header.stamp
-                events.append(('baro', stamp_s(st), float(msg.fluid_pressure),
-                               st.sec * 1_000_000_000 + st.nanosec))
+                events.append(('baro', rx, float(msg.fluid_pressure), st.sec * 1_000_000_000 + st.nanosec))
         except AttributeError:
             skipped += 1
     notes = [f'topics used: {", ".join(wanted)}']
@@ -215,36 +192,25 @@ class RunResult:
 
 
 def run(flight: EstimatorInput, p: dict[str, Any]) -> RunResult:
-    """Feed every event to the estimator core in time order; collect the outputs."""
-    from airpulse_estimator.altitude import BaroAltitude
+    """Feed every event to the node's core (:class:`airpulse_estimator.core.EstimatorCore`) in receive
+    order, on its receive time, as the node does; collect what the node would have published."""
+    from airpulse_estimator.core import EstimatorCore
 
-    est = make_estimator(p)
-    baro = BaroAltitude(p['baro_reference_samples'])
-    use_cpg = p['rls_use_cpg_phase']
-    cpg_timeout = p['rls_cpg_timeout']
-    mag_timeout = p['mag_timeout']
-    mag = None
-    mag_t = -math.inf
-    cpg = None
+    core = EstimatorCore.from_params(p)
+    est = core.estimator
     rows: list[tuple] = []
     meta: list[tuple] = []
     alts: list[tuple] = []
-    alt_now = ''
+    alt_now: Any = ''
     rotate = est.mounting.apply
     t_first = t_last = None
-    cpg_used = 0
     start = time.perf_counter()
     for ev in flight.events:
         kind = ev[0]
         if kind == 'imu':
-            _, t, gyro, accel, frame, stamp_ns = ev
-            phase = None
-            if use_cpg and cpg is not None and cpg[3] and abs(t - cpg[0]) <= cpg_timeout:
-                phase = cpg[1] + cpg[2] * (t - cpg[0])
-            m = mag if (mag is not None and abs(t - mag_t) <= mag_timeout) else None
-            if not est.update(t, gyro, accel, m, phase):
+            _, rx, t, gyro, accel, frame, stamp_ns = ev
+            if not core.on_imu(t, gyro, accel, rx):
                 continue
-            cpg_used += phase is not None
             if t_first is None:
                 t_first = t
             t_last = t
@@ -254,22 +220,18 @@ def run(flight: EstimatorInput, p: dict[str, Any]) -> RunResult:
                          int(est.gyro_saturated), *est.q, alt_now))
             meta.append((stamp_ns, frame, rotate(*accel)))
         elif kind == 'mag':
-            mag, mag_t = ev[2], ev[1]
+            core.on_mag(ev[2], ev[1])
         elif kind == 'cpg':
-            _, t, phase, rate, armed = ev
-            if math.isfinite(phase) and math.isfinite(rate):
-                cpg = (t, phase, rate, armed)
+            _, rx, t, phase_left, phase_right, rate_left, rate_right, armed = ev
+            core.on_cpg(phase_left, phase_right, rate_left, rate_right, t, armed, rx)
         elif kind == 'baro':
-            alt = baro.update(ev[2])
-            if alt is not None and math.isfinite(alt):
+            alt = core.on_baro(ev[2])
+            if alt is not None:
                 alt_now = alt
                 alts.append((ev[3], alt))
     cpu = time.perf_counter() - start
-    counters = est.counters
-    counters['cpg_phase_used'] = cpg_used
-    counters['baro_rejected'] = baro.rejected
     span = (t_last - t_first) if t_first is not None else 0.0
-    return RunResult(rows, meta, alts, counters, span, cpu)
+    return RunResult(rows, meta, alts, core.counters, span, cpu)
 
 
 # --------------------------------------------------------------------------- outputs
