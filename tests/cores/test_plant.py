@@ -223,7 +223,7 @@ def test_parked_wings_lose_the_support_and_the_robot_falls():
 
 
 # ----------------------------------------------------------------------------
-# closed loop with the paper's gains (issue 10's end-to-end flight, ROS-free):
+# closed loop with the paper's gains (the end-to-end flight of tests/graph/test_flight.py, ROS-free):
 # plant -> body pitch -> RLS slow pitch -> PID + allocation -> STAR CPG -> pulses
 
 

@@ -1,4 +1,4 @@
-"""Fuzz of the streaming decoder (issue 6 acceptance): >= 10^6 random and corrupted frames.
+"""Fuzz of the streaming decoder (docs/protocol.md): >= 10^6 random and corrupted frames.
 
 The stream interleaves intact frames with corrupted ones (bit flips, truncation
 at either end, byte insertion) and random garbage (with and without 0x00, short

@@ -1,4 +1,4 @@
-"""End-to-end: `airpulse sim` flies the simulated robot closed-loop (issue 10).
+"""End-to-end: `airpulse sim` flies the simulated robot closed-loop (docs/architecture.md, "Contributing").
 
 Each test runs the real command as a user would (a subprocess of the venv's
 `airpulse`), then reads the bag back with an independent reader (rosbags).

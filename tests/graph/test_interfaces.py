@@ -1,4 +1,4 @@
-"""airpulse_msgs across processes and through rclpy.serialization (issue 2)."""
+"""airpulse_msgs across processes and through rclpy.serialization."""
 
 import subprocess
 import sys

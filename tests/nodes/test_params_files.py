@@ -1,4 +1,4 @@
-"""config/sim.yaml and config/esp32.yaml load into the nodes (issue 2, item 5).
+"""config/sim.yaml and config/esp32.yaml load into the nodes (docs/architecture.md, "Parameters").
 
 Every node is started in-process with ``--ros-args --params-file <file>``:
 no value is refused, every key of its section is a parameter the node declares

@@ -12,7 +12,7 @@ noise and gyro bias; :func:`synthetic_flight`) it prints, side by side:
 * their tilt (roll/pitch) error against truth at equal gain beta, and for
   the RLS its slow-pitch error against the true slow pitch.
 
-Targets (issue 3): our Madgwick within 2.5x imufusion's cost, Madgwick+RLS
+Targets: our Madgwick within 2.5x imufusion's cost, Madgwick+RLS
 <= 5 us per sample, accuracy no worse than ahrs at equal gain. imufusion is a
 different algorithm (a complementary filter whose "gain" is not Madgwick's
 beta) and is shown both at gain = beta and at its default 0.5.

@@ -3,7 +3,7 @@
 Installed by ``airpulse_msgs`` beside the generated message modules so every
 node package can use it without a dependency cycle. Nothing here is an
 algorithm of the paper: it is parameter declaration with ranges, the QoS
-conventions of ``docs/`` and the architecture note, stamp conversion and the
+conventions of docs/architecture.md, stamp conversion and the
 ``main()`` idiom of ``ros2/demos``.
 """
 

@@ -1,4 +1,4 @@
-"""QoS conventions of the AirPulse graph (architecture note, "Conventions").
+"""QoS conventions of the AirPulse graph (docs/architecture.md, "Topics and QoS").
 
 - sensor streams (``imu/data_raw``, ``imu/mag``, ``baro/pressure``): the
   sensor-data profile, best effort, keep last 10 (rclpy's

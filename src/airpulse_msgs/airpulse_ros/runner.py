@@ -14,8 +14,8 @@ EXECUTORS = ('events', 'single')
 
 
 def make_executor(kind: str, context=None):
-    """``events``: rclpy's EventsExecutor (lowest per-callback overhead: the
-    architecture note measured p50 0.42 ms vs 1.7 ms per 5-hop chain);
+    """``events``: rclpy's EventsExecutor (lowest per-callback overhead: p50
+    0.42 ms vs 1.7 ms per 5-hop chain; docs/architecture.md, "Process models");
     ``single``: the SingleThreadedExecutor, for nodes that take raw
     (serialized) subscriptions, which rclpy 9.1.2's EventsExecutor cannot."""
     if kind == 'events':

@@ -1,6 +1,6 @@
 """Board link transport: a reader thread on pyserial's ``serial_for_url`` (ROS-free).
 
-The port is a URL, as MAVROS users write it (architecture note, "Conventions"):
+The port is a URL, as MAVROS users write it (docs/architecture.md, "The graph"):
 
 - a bare device path: ``/dev/ttyUSB0`` (at ``default_baudrate``, 921600);
 - ``serial:///dev/ttyUSB0:921600`` (device path and baud rate);

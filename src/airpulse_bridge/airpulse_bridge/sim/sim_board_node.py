@@ -6,7 +6,7 @@ plant of :mod:`airpulse_bridge.sim.plant` and the sensors of
 :mod:`airpulse_bridge.sim.sensors`). It serves the board link protocol
 (docs/protocol.md) exactly as the ESP32 does, so the host's
 ``board_bridge`` connects to it with its ``port`` URL and nothing downstream
-knows the difference (architecture note, "The graph").
+knows the difference (docs/architecture.md, "The graph").
 
 Transport (``listen``, read-only)
 - ``tcp://127.0.0.1:5760`` (default): a TCP server bound to loopback only

@@ -3,7 +3,7 @@
 Simulates a 20 s open-loop flight at the nominal rhythm (3.25 Hz, zeta 45 deg,
 delta 0, servo commands at 100 Hz, the default 2 ms plant step) and prints the
 speed factor (simulated seconds per second, wall clock and process CPU time)
-next to the target (>= 50x, issue 7), with the flight's accelerometer (through
+next to the target (>= 50x), with the flight's accelerometer (through
 the IMU model at 100 Hz), pitch and power statistics next to the paper's
 (Results "Demonstration of undulatory free flight") and the real flight log
 ``flight_logs/pitch_offset_trial2.csv`` (legacy mounting applied).

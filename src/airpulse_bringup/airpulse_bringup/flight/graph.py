@@ -1,7 +1,6 @@
 """Starting the AirPulse graph: one process per node, or composed in one process.
 
-The two process models of the architecture note ("Two ways to run, one code
-base"):
+The two process models of docs/architecture.md ("Process models"):
 
 - :class:`ProcessGraph` starts each node as its own process, exactly the
   console script ``ros2 run <pkg> <exe>`` would start, with

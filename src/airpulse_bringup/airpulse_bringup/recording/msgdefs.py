@@ -1,6 +1,6 @@
 """Message definitions and QoS text for recording, as rosbag2 writes them.
 
-Architecture note, "Recording": every MCAP schema is ``ros2msg``: the ``.msg``
+docs/architecture.md, "Recording": every MCAP schema is ``ros2msg``: the ``.msg``
 file of the type followed, for each dependency (recursively, each once), by a
 line of 80 ``=``, a line ``MSG: pkg/Type`` and that type's ``.msg`` file. This
 is what rosbag2's ``LocalMessageDefinitionSource`` produces (the same field

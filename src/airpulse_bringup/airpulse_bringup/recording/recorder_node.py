@@ -1,6 +1,6 @@
 """The ``recorder`` node: every topic of the graph into a rosbag2-compatible MCAP bag.
 
-Architecture note, "Recording"; issue 8. The node is a thin layer over
+docs/architecture.md, "Recording". The node is a thin layer over
 :class:`airpulse_bringup.recording.writer.BagWriter` (which imports no ROS) and behaves like
 ``ros2 bag record -a -s mcap``:
 
