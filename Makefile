@@ -1,5 +1,5 @@
 # AirPulse flight stack. `make test` and `make sim` set everything up first.
-.PHONY: setup test lint sim bench clean
+.PHONY: setup test test-fast lint sim bench clean
 VENV := .venv
 PY := $(VENV)/bin/python
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
@@ -9,6 +9,11 @@ setup:
 
 lint: setup
 	$(VENV)/bin/ruff check src tests
+	$(VENV)/bin/mypy
+
+# the edit loop: the ROS-free cores and the tools, without the slow tests (under a minute)
+test-fast: setup
+	$(PY) -m pytest tests/cores tests/tools -m "not slow" -q
 
 test: setup lint
 	$(PY) -m pytest tests

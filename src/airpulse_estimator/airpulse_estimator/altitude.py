@@ -45,8 +45,8 @@ class BaroAltitude:
         """Forget the start-up level: the next samples define it again."""
         self._sum = 0.0
         self._n = 0
-        self.p0 = None
-        self.altitude = None
+        self.p0: float | None = None
+        self.altitude: float | None = None
 
     def update(self, pressure_pa: float) -> float | None:
         """Feed one pressure (Pa); returns the altitude (m), or None (warming up or bad sample)."""

@@ -471,7 +471,7 @@ class AttitudeEstimator:
         self._counts = dict.fromkeys(COUNTER_NAMES[2:], 0)
         self.published = 0
         self._rotate = not self.mounting.is_identity
-        self._t_last = None
+        self._t_last: float | None = None
         self.q = (1.0, 0.0, 0.0, 0.0)
         self.roll = self.pitch = self.yaw = 0.0
         self.rates = (0.0, 0.0, 0.0)

@@ -87,7 +87,7 @@ class HarmonicRLS:
 
     def reset(self) -> None:
         """Forget everything: theta = 0, P = p0 I, phase restarts at 0 on the next sample."""
-        self._t_last = None
+        self._t_last: float | None = None
         self._phi = 0.0
         self._reset_covariance()
         self._a = self._b = self._c = 0.0

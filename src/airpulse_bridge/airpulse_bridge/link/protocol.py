@@ -30,7 +30,7 @@ import math
 import struct
 import zlib
 from dataclasses import asdict, dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from cobs import cobs
 
@@ -346,8 +346,8 @@ class Text:
 
 
 Message = Heartbeat | Imu | Mag | Baro | Power | Rc | ServoCmd | Text
-MESSAGE_TYPES: tuple[type, ...] = (Heartbeat, Imu, Mag, Baro, Power, Rc, ServoCmd, Text)
-BY_ID: dict[int, type] = {t.MSG_ID: t for t in MESSAGE_TYPES}
+MESSAGE_TYPES: tuple[Any, ...] = (Heartbeat, Imu, Mag, Baro, Power, Rc, ServoCmd, Text)
+BY_ID: dict[int, Any] = {t.MSG_ID: t for t in MESSAGE_TYPES}
 MSG_NAMES: dict[int, str] = {Heartbeat.MSG_ID: 'HEARTBEAT', Imu.MSG_ID: 'IMU', Mag.MSG_ID: 'MAG',
                              Baro.MSG_ID: 'BARO', Power.MSG_ID: 'POWER', Rc.MSG_ID: 'RC',
                              ServoCmd.MSG_ID: 'SERVO_CMD', Text.MSG_ID: 'TEXT'}

@@ -482,8 +482,8 @@ class Plant:
         """Start at attitude ``roll/pitch/yaw`` [rad], wings neutral, body at rest."""
         self.t = 0.0
         self.q = euler_to_quat(roll, pitch, yaw)
-        self.pos = tuple(float(v) for v in position)
-        self.vel = tuple(float(v) for v in velocity)
+        self.pos: tuple[float, float, float] = (float(position[0]), float(position[1]), float(position[2]))
+        self.vel: tuple[float, float, float] = (float(velocity[0]), float(velocity[1]), float(velocity[2]))
         self.H = (0.0, 0.0, 0.0)
         self.phi = [0.0, 0.0]
         self.dphi = [0.0, 0.0]
@@ -493,7 +493,7 @@ class Plant:
         self.servo_work = [0.0, 0.0]      # cumulative |mechanical work| per servo [J]
         for tr in self.trackers:
             tr.reset()
-        self._prev_cdot = None
+        self._prev_cdot: tuple[float, float, float] | None = None
         self._prev_omega = None
         self.omega = (0.0, 0.0, 0.0)
         self.specific_force = (0.0, 0.0, G0)

@@ -197,7 +197,7 @@ class PowerModel:
         self.noise = noise
         self.rng = np.random.default_rng(seed)
         self._next = self.period
-        self._last_work = None
+        self._last_work: tuple[float, ...] | None = None
         self._last_t = 0.0
 
     def due(self, t: float) -> bool:
@@ -219,7 +219,7 @@ class PowerModel:
         self._last_t = t
         while self._next <= t + 1e-9:
             self._next += self.period
-        cur = self.currents_from_power(mech)
+        cur: tuple[float, ...] = self.currents_from_power(mech)
         cur = tuple(min(CURRENT_RANGE, max(0.0, c + self.rng.normal(0.0, self.noise))) for c in cur)
         v = self.rail_voltage - self.output_resistance * (cur[0] + cur[1]) + self.rng.normal(0.0, 0.005)
         return v, (cur[0], cur[1])

@@ -110,7 +110,7 @@ class LegacyLog:
     def _imu(self, names: tuple[str, str, str]) -> tuple[np.ndarray, np.ndarray]:
         mask = self.imu_row_mask()
         t_s = self._times[mask, self._col(names[0])] / 1000.0
-        raw = self._values[np.ix_(mask, [self._col(n) for n in names])]
+        raw = self._values[np.ix_(mask, np.array([self._col(n) for n in names]))]
         return t_s, raw
 
     # ------------------------------------------------------------------ body-frame helpers

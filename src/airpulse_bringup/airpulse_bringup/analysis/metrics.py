@@ -60,6 +60,20 @@ class FlightSeries:
     """Arrays of one flight, read once from the bag (our topics, else the legacy ones; the
     fallbacks are :data:`airpulse_bringup.analysis.flightlog.ROLES`)."""
 
+    # present when the bag has the topic, else None (numpy arrays, or the value named)
+    ref_source: str | None
+    t_ref: Any
+    pitch_ref: Any
+    yaw_ref: Any
+    armed: Any
+    failsafe_count: int | None
+    pitch_saturated: float | None
+    channel: str | None
+    t_mod: Any
+    t_servo: Any
+    t_power: Any
+    t_imu: Any
+
     def __init__(self, bag: str | Path):
         self.bag = Path(bag)
         log = FlightLog(bag, _ROLES)
@@ -296,7 +310,8 @@ def summary_of(f: FlightSeries, settle_s: float, step_exclusion_s: float) -> dic
         'std_deg': _deg(float(np.std(f.pitch[flying]))) if flying.any() else None,
         'slow_std_deg': _deg(float(np.std(f.pitch_slow[flying]))) if flying.any() else None,
         'oscillation_frequency_hz': dominant_frequency(f.t_att[flying], f.pitch[flying]),
-        'oscillation_amplitude_deg': _deg(math.sqrt(2.0) * _rms(residual)) if len(residual) else None,
+        'oscillation_amplitude_deg': _deg(math.sqrt(2.0) * float(np.sqrt(np.mean(np.square(residual)))))
+        if len(residual) else None,
     })
     s['pitch'] = pitch
     # power

@@ -558,6 +558,7 @@ def fit_oe(v, y, dt, n, m, d, seed_poles=(), n_refine=2, f_scale=1.0, max_nfev=N
                                      ftol=tol, xtol=tol, gtol=tol)
         if best is None or res.cost < best[0].cost:
             best = (res, prob)
+    assert best is not None   # n_refine >= 1 start is always refined
     res, prob = best
     model = prob.to_model(res.x)
     yhat = model.simulate(v)

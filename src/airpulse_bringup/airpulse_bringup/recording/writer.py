@@ -36,7 +36,7 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import yaml
 from mcap.writer import CompressionType, Writer
@@ -150,7 +150,7 @@ class BagWriter:
         self._topics: dict[str, _Topic] = {}
         self._files: list[_FileInfo] = []
         self._closed = False
-        self._stream = None
+        self._stream: BinaryIO | None = None
         self._writer: Writer | None = None
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
@@ -161,8 +161,8 @@ class BagWriter:
     def _open_file(self) -> None:
         index = len(self._files)
         rel = f'{self.name}_{index}.mcap'
-        self._stream = open(self.path / rel, 'wb')  # noqa: SIM115 - closed in _close_file
-        self._writer = Writer(self._stream, chunk_size=self.chunk_size,
+        stream = self._stream = open(self.path / rel, 'wb')  # noqa: SIM115 - closed in _close_file
+        self._writer = Writer(stream, chunk_size=self.chunk_size,
                               compression=_COMPRESSION[self.compression], enable_data_crcs=True)
         self._writer.start(profile=PROFILE, library=_library())
         self._files.append(_FileInfo(rel))
@@ -267,8 +267,9 @@ class BagWriter:
             if t is None:
                 raise KeyError(f'topic {topic!r} was not added to the bag (add_topic first)')
             current = self._files[-1]
+            assert self._stream is not None
             size = self._stream.tell() + self._chunk_bytes
-            if current.count and (
+            if current.count and current.start_ns is not None and (
                     (self.split_duration_ns and log_time_ns - current.start_ns >= self.split_duration_ns)
                     or (self.split_size_bytes and size >= self.split_size_bytes)):
                 self._split()
@@ -315,6 +316,7 @@ class BagWriter:
                 self._flush()
 
     def _flush(self) -> None:
+        assert self._writer is not None
         self._writer.flush()
         self._reset_chunk()
 
