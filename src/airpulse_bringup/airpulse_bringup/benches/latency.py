@@ -138,20 +138,21 @@ class CpuSampler:
 
 def measure(composed: bool, imu_rate: int, cpg_mode: str, realtime: bool, duration: float,
             work: Path, domain_id: int | None = None, sets: tuple[str, ...] = ()) -> dict:
-    from airpulse_bringup.flight.director import fly_graph
+    from airpulse_bringup.flight.director import fly_graph, sim_parser
 
     model = 'composed' if composed else 'process'
     stem = f'latency-{model}-{imu_rate}-{cpg_mode}-{"rt" if realtime else "normal"}'
     log = work / f'{stem}.csv'
     bag = work / f'bag-{stem}'
-    args = argparse.Namespace(
-        duration=duration, channel='offset', profile=None, bag=bag,
-        no_record=True, no_report=True, report_dir=None, composed=composed, domain_id=domain_id,
-        no_realtime=not realtime,
-        params_file=[], set=['sim_board.lockstep=false',  # a free-running board, as the real one
-                             f'sim_board.imu_rate_hz={imu_rate}', f'board_bridge.latency_log={log}',
-                             f'star_cpg.mode={cpg_mode}', f'star_cpg.servo_rate_hz={imu_rate}',
-                             f'estimator.constant_dt={1.0 / imu_rate}', *sets])
+    argv = ['--duration', str(duration), '--bag', str(bag), '--no-record', '--no-report', '--no-live',
+            *(['--composed'] if composed else []), *(['--no-realtime'] if not realtime else []),
+            *(['--domain-id', str(domain_id)] if domain_id is not None else [])]
+    for item in ('sim_board.lockstep=false',  # a free-running board, as the real one
+                 f'sim_board.imu_rate_hz={imu_rate}', f'board_bridge.latency_log={log}',
+                 f'star_cpg.mode={cpg_mode}', f'star_cpg.servo_rate_hz={imu_rate}',
+                 f'estimator.constant_dt={1.0 / imu_rate}', *sets):
+        argv += ['--set', item]
+    args = sim_parser().parse_args(argv)   # every option of airpulse sim at its default otherwise
     with CpuSampler(f'{bag}.logs', composed) as sampler:
         code = fly_graph(args, simulated=True, port=None)
     if code != 0 or not log.is_file():
@@ -259,6 +260,7 @@ def main(argv: list[str]) -> int:
                    help='ROS_DOMAIN_ID of every case (default: a random one per case)')
     p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
                    help='one more parameter override for every case (as airpulse sim --set)')
+    p.add_argument('--floor-seconds', type=float, default=5.0, help='seconds of each floor row (5)')
     p.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the table as JSON')
     args = p.parse_args(argv)
     cases = CASES if args.cases == 'all' else [CASES[int(i)] for i in args.cases.split(',')]
@@ -267,7 +269,8 @@ def main(argv: list[str]) -> int:
     from rich.table import Table
 
     load = os.getloadavg()
-    floors = [(False, machine_baseline()), (True, machine_baseline(priority=FLOOR_PRIORITY))]
+    fs = args.floor_seconds
+    floors = [(False, machine_baseline(fs)), (True, machine_baseline(fs, priority=FLOOR_PRIORITY))]
     results = []
     with tempfile.TemporaryDirectory(prefix='airpulse-latency-') as tmp:
         for model, rate, mode in cases:
@@ -275,8 +278,8 @@ def main(argv: list[str]) -> int:
                 r = measure(model == 'composed', rate, mode, realtime, args.duration, Path(tmp),
                             args.domain_id, tuple(args.set))
                 results.append((model, rate, mode, realtime, r))
-    floors.append((True, machine_baseline(priority=FLOOR_PRIORITY)))   # after: the load may have moved
-    floors.append((False, machine_baseline()))
+    floors.append((True, machine_baseline(fs, priority=FLOOR_PRIORITY)))   # after: the load may have moved
+    floors.append((False, machine_baseline(fs)))
     floor_p99 = {}
     for realtime, f in floors:
         if 'p99' in f:

@@ -316,7 +316,8 @@ def _parse_sets(items: list[str]) -> dict[str, dict]:
     return out
 
 
-def sim_main(argv: list[str]) -> int:
+def sim_parser() -> argparse.ArgumentParser:
+    """The options of ``airpulse sim`` (also what the latency bench flies with)."""
     p = argparse.ArgumentParser(prog='airpulse sim', description='Fly the simulated AirPulse closed-loop.')
     p.add_argument('--port', default=None,
                    help='use a separately started sim_board at this URL instead of starting one '
@@ -325,6 +326,11 @@ def sim_main(argv: list[str]) -> int:
                    help="fly the pitch reference of a real flight (legacy CSV or bag), released at the "
                         "log's initial attitude; channel and gains by --channel/--set (flight/replay.py)")
     _add_common(p)
+    return p
+
+
+def sim_main(argv: list[str]) -> int:
+    p = sim_parser()
     args = p.parse_args(argv)
     return fly_graph(args, simulated=True, port=args.port)
 
