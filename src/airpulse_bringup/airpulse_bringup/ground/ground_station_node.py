@@ -359,9 +359,12 @@ class GroundStationNode(Node):
               f'{pw.power:5.2f} W ({pw.bus_voltage:.1f} V, L {pw.servo_current[0]:.2f} '
               f'R {pw.servo_current[1]:.2f} A)', fresh)
 
-        subscribed = self._server.subscribed_channels() if self._server is not None else 0
+        server = self._server
+        subscribed = server.subscribed_channels() if server is not None else 0
+        dropped = server.dropped if server is not None else 0
         field('ws', f':{self.port} {len(self._topics)} topics '
-              f'{subscribed} subscribed {self._msg_rate:.0f} msg/s', True)
+              f'{subscribed} subscribed {self._msg_rate:.0f} msg/s'
+              + (f' dropped {dropped} (client too slow)' if dropped else ''), True, 'red' if dropped else '')
         return text
 
     def _on_status_timer(self) -> None:
