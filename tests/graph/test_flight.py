@@ -403,3 +403,54 @@ def test_disarm_from_another_node_ends_the_flight_naming_it(tmp_path):
         rclpy.try_shutdown(context=context)
     assert code == 6, run.output[-3000:]
     assert re.search(r'disarmed by .*/rogue', run.output), run.output[-3000:]
+
+
+def _await_all_dead(pids: dict[str, int], timeout: float) -> float | None:
+    """Seconds until every pid has ended (polled every 10 ms), None if some outlive ``timeout``."""
+    start = time.monotonic()
+    ended: dict[str, float] = {}
+    while time.monotonic() - start < timeout:
+        for n, pid in pids.items():
+            if n not in ended and not alive(pid):
+                ended[n] = round(time.monotonic() - start, 3)
+        if len(ended) == len(pids):
+            print('ended after [s]:', ended)
+            return max(ended.values())
+        time.sleep(0.01)
+    return None
+
+
+def test_supervisor_sigkill_ends_every_node_within_1s(tmp_path):
+    """Fault: `airpulse sim` SIGKILLed mid-flight (no handler can run). Its nodes, each in a session
+    of its own, used to fly on armed; now the parent-death signal ends them all."""
+    bag = tmp_path / 'kill-supervisor'
+    run = Run(['sim', '--duration', '60', '--bag', str(bag), '--no-report'], tmp_path)
+    try:
+        run.wait_for_line(FLYING, 90)
+        pids = run.pids()
+        assert len(pids) >= 6
+        os.kill(run.proc.pid, signal.SIGKILL)
+        took = _await_all_dead(pids, 10.0)
+        print(f'every node ended {took} s after the supervisor SIGKILL')
+        assert took is not None, 'still running: ' + ', '.join(n for n, p in pids.items() if alive(p))
+        assert took <= 1.0, took
+        assert read_bag(bag)['/servo/command']             # the recorder finalised its bag
+    finally:
+        for pid in run.pids().values():
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        run.wait(10)
+
+
+def test_sighup_stops_the_flight_like_ctrl_c(tmp_path):
+    """The terminal closed (SIGHUP to `airpulse` only; the nodes are in sessions of their own): it used
+    to end the supervisor silently and leave the graph flying."""
+    bag = tmp_path / 'sighup'
+    run = Run(['sim', '--duration', '60', '--bag', str(bag), '--no-report'], tmp_path)
+    run.wait_for_line(FLYING, 90)
+    pids = run.pids()
+    os.kill(run.proc.pid, signal.SIGHUP)
+    code = run.wait(60)
+    assert code == 130, run.output[-3000:]
+    assert not [n for n, pid in pids.items() if alive(pid)]
+    assert (bag / 'metadata.yaml').is_file()

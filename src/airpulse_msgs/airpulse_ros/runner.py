@@ -1,5 +1,6 @@
 """The ``main()`` idiom of ``ros2/demos`` shared by every AirPulse node."""
 
+import os
 import signal
 import sys
 import threading
@@ -8,6 +9,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
+from airpulse_ros.lifetime import die_with_parent, parent_death_signal, supervisor_gone
 from airpulse_ros.params import ParameterRangeError
 
 EXECUTORS = ('events', 'single')
@@ -67,8 +69,14 @@ def run_node(node_factory, args=None, executor: str = 'events',
     attribute (:class:`airpulse_ros.realtime.Realtime`) has it applied to the whole
     process once built. Returns the exit status.
     """
+    if not parent_death_signal():
+        die_with_parent()                # never outlive the starter (airpulse_ros.lifetime)
+    if supervisor_gone():
+        print('[FATAL] the process that started this node is gone; not starting', file=sys.stderr, flush=True)
+        return 1
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
+    starter = os.getppid()
 
     def on_signal(signum, frame):
         if stop.is_set():
@@ -77,6 +85,7 @@ def run_node(node_factory, args=None, executor: str = 'events',
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGHUP, on_signal)      # the terminal closed, or the starter died: like Ctrl-C
     node = None
     status = 0
     try:
@@ -104,6 +113,12 @@ def run_node(node_factory, args=None, executor: str = 'events',
             close = getattr(node, 'close', None)
             if close is not None:
                 close()
+            if os.getppid() != starter:
+                # the starter died (parent-death signal): outputs closed (the recorder's bag is
+                # finalised), nobody waits for an orderly DDS goodbye; end now
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(status)
             node.destroy_node()
         rclpy.try_shutdown()
     return status

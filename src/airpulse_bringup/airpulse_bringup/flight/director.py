@@ -441,7 +441,8 @@ def _finish_bag(bag: Path, args, code: int) -> int:
 
 
 def _raise_interrupt(signum, frame):
-    """SIGTERM ends a flight like Ctrl-C: every node stopped, the bag finalised."""
+    """SIGTERM and SIGHUP (the terminal closed) end a flight like Ctrl-C: every node stopped, the
+    bag finalised."""
     raise KeyboardInterrupt
 
 
@@ -461,6 +462,7 @@ class Flight:
 
     def run(self) -> int:
         previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+        previous_hup = signal.signal(signal.SIGHUP, _raise_interrupt)
         try:
             return self._run()
         except KeyboardInterrupt:
@@ -473,11 +475,13 @@ class Flight:
             # a second Ctrl-C (or a SIGINT forwarded by a wrapper) must not cut the shutdown
             # short: stopping is bounded anyway (SIGINT, then SIGKILL after a timeout)
             previous_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGHUP, signal.SIG_IGN)
             try:
                 self._shutdown()
             finally:
                 signal.signal(signal.SIGINT, previous_int)
                 signal.signal(signal.SIGTERM, previous)
+                signal.signal(signal.SIGHUP, previous_hup)
 
     def _start_graph(self):
         import rclpy

@@ -170,9 +170,14 @@ class ProcessGraph:
             cmd += ['--params-file', str(f)]
         cmd += list(extra_ros_args)
         log_path = self.run_dir / f'{exe}.log'
+        from airpulse_ros.lifetime import SUPERVISOR_ENV, preexec_die_with_parent  # (imports rclpy)
+
+        env = {**self.env, SUPERVISOR_ENV: str(os.getpid())}
         with open(log_path, 'wb') as log:
-            proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                                    start_new_session=True)
+            # own session (a terminal's Ctrl-C reaches the director first, which disarms, then stops
+            # the nodes), but never outliving this process: parent-death signal (airpulse_ros.lifetime)
+            proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                    start_new_session=True, preexec_fn=preexec_die_with_parent)
         node = NodeProcess(exe, proc, log_path)
         self.nodes[exe] = node
         return node
