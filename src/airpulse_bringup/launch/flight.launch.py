@@ -18,6 +18,11 @@ Arguments:
                           its log line "Foxglove WebSocket server on ws://..." names it).
   live_port:=N            port the live view tries first (8765).
 
+Shutdown: launch's own (Ctrl-C, SIGTERM, SIGHUP of `ros2 launch`) sends every node SIGINT,
+which ends it like `airpulse` does; if the launch process itself dies (SIGKILL), every node
+gets SIGHUP from the kernel (the parent-death signal airpulse_ros.run_node sets) and ends too,
+so the CPG stops sending and the board's servo watchdog parks the wings.
+
 Thin on purpose: the nodes, their parameters (config/sim.yaml, config/esp32.yaml)
 and the same graph started by `airpulse sim` are what the tests exercise.
 """

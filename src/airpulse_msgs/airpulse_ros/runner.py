@@ -79,7 +79,9 @@ def run_node(node_factory, args=None, executor: str = 'events',
     starter = os.getppid()
 
     def on_signal(signum, frame):
-        if stop.is_set():
+        # a second signal interrupts at once; not a repeated parent-death signal (the kernel sends
+        # one per exiting thread of the dead starter) while the outputs are being closed
+        if stop.is_set() and not (signum == signal.SIGHUP and os.getppid() != starter):
             raise KeyboardInterrupt
         stop.set()
 
