@@ -21,7 +21,7 @@ callbacks, rclpy and the middleware; ``/proc/PID/task/*/schedstat``), the compos
 model's host process as a whole. ``--json FILE`` writes the latency table, one
 object per row.
 
-Targets (README "Latency"): per process p99 <= 3 ms at 100 Hz with no loss and at
+Targets (README, "Benchmarks"): per process p99 <= 3 ms at 100 Hz with no loss and at
 1 kHz with loss <= 0.1 %; composed p99 <= 2 ms with no loss at both rates; each
 within 4x the floor row of the same run.
 """
