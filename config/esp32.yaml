@@ -5,6 +5,9 @@
 
 board_bridge:
   ros__parameters:
+    cpg_node: star_cpg                # the only publisher of servo/command forwarded to the board
+    servo_left:  {min_us: 500.0, max_us: 2500.0}   # = star_cpg's calibrated limits: no pulse outside
+    servo_right: {min_us: 500.0, max_us: 2500.0}   #   them leaves the host
     port: serial:///dev/ttyUSB0:921600   # or a bare device path, tcp://host:port
     heartbeat_period: 0.2
     connection_timeout: 0.5           # board declared lost after this long without a heartbeat [s]

@@ -195,7 +195,8 @@ LINK_SUB = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
 
 class Probe:
     def __init__(self, ctx):
-        self.node = ctx.create_node('probe')
+        # the graph's CPG by name: the bridge forwards no other node's servo/command
+        self.node = ctx.create_node('star_cpg')
         n = self.node
         self.link: list[LinkStatus] = []
         self.imu: list[Imu] = []
@@ -485,4 +486,36 @@ def test_connected_board_without_imu_is_reported(ros_context, tmp_path):
         assert probe.link[-1].imu_age < 0.5
     finally:
         node.close()
+        board.close()
+
+
+def test_servo_commands_only_from_star_cpg_and_inside_the_calibrated_limits(ros_context, tmp_path):
+    """Attack: a foreign node publishes servo/command (65535/0 us, armed). It used to go to the board
+    as raw SERVO_CMD and its armed flag set the host's arm request."""
+    ctx = ros_context
+    port = make_port('tcp', tmp_path)
+    board = FakeBoard(port)
+    probe = Probe(ctx)
+    rogue = ctx.create_node('rogue')
+    rogue_pub = rogue.create_publisher(ServoCommand, 'servo/command', COMMAND_QOS)
+    node = make_bridge(ctx, port.url, tmp_path)
+    try:
+        assert ctx.spin_until(lambda: node.link.is_open and rogue_pub.get_subscription_count() >= 1
+                              and probe.servo.get_subscription_count() >= 1, 10)
+        board.heartbeats = True
+        assert ctx.spin_until(probe.connected, 5)
+        n_hb = len(board.received(p.Heartbeat))
+        for k in range(20):
+            rogue_pub.publish(ServoCommand(sequence=k, armed=True, pulse_us=[65535, 0]))
+            ctx.spin_for(0.01)
+        assert ctx.spin_until(lambda: len(board.received(p.Heartbeat)) >= n_hb + 5, 5)
+        assert not board.received(p.ServoCmd)
+        assert not any(h.armed for h in board.received(p.Heartbeat))
+        assert node.foreign_servo_commands >= 1 and '/rogue' in node.cpg_gate.reported
+        # the graph's star_cpg gets through, clamped to the calibrated limits
+        probe.servo.publish(ServoCommand(sequence=7, armed=True, pulse_us=[65535, 0]))
+        assert ctx.spin_until(lambda: board.received(p.ServoCmd), 5)
+        assert board.received(p.ServoCmd) == [p.ServoCmd(7, True, (2500, 500))]
+        assert node.servo_pulses_clamped == 1
+    finally:
         board.close()

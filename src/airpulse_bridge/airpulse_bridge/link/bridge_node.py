@@ -22,8 +22,12 @@ Topics
   ``status_period`` and at once when ``connected`` changes.
 - out ``diagnostics`` (diagnostic_msgs/DiagnosticArray): link counters, clock
   estimate, IMU-in -> SERVO_CMD-out latency p50/p99.
-- in  ``servo/command`` (airpulse_msgs/ServoCommand, COMMAND_QOS): forwarded as
-  SERVO_CMD at once; its ``armed`` flag (while commands keep coming, within
+- in  ``servo/command`` (airpulse_msgs/ServoCommand, COMMAND_QOS): only from the
+  graph's ``star_cpg`` (``cpg_node``; the publisher GID of each message against that
+  node's endpoint, :mod:`airpulse_ros.identity`; any other publisher is reported once
+  by name, counted and ignored), pulses clamped to the calibrated servo limits
+  (``servo_left/right.min_us/max_us``, counted), forwarded as SERVO_CMD at once; its
+  ``armed`` flag (while commands keep coming, within
   ``connection_timeout``) is the host's arm request in the host HEARTBEAT.
 - board TEXT -> this node's logger at the board's level, sanitised (control
   characters and escape sequences escaped: one board line is one log line) and
@@ -69,7 +73,8 @@ from airpulse_bridge.link.board_text import TextThrottle, sanitize
 from airpulse_bridge.link.transport import DEFAULT_BAUDRATE, Link, parse_port_url
 from airpulse_msgs.msg import LinkStatus, PowerStatus, RcStatus, ServoCommand
 from airpulse_ros import COMMAND_QOS, SENSOR_QOS, STATE_QOS, run_node
-from airpulse_ros.params import Param, declare_parameters
+from airpulse_ros.identity import PublisherGate, create_identified_subscription
+from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
 from airpulse_ros.realtime import declare_realtime, timer_callback
 from airpulse_ros.stamps import ns_to_stamp, stamp_to_ns
 
@@ -116,6 +121,17 @@ PARAMS = [
           low=0.0, high=1.0),
     Param('pressure_stddev', 0.0, 'barometer noise stddev [Pa] for the variance (0: unknown)',
           low=0.0, high=1e4),
+    Param('cpg_node', 'star_cpg', 'the only node whose servo/command is forwarded (publisher identity)',
+          read_only=True),
+    # the calibrated servo limits of star_cpg (config files): a pulse outside never leaves the host
+    Param('servo_left.min_us', 500.0, 'left servo: shortest pulse forwarded [us]', low=400.0, high=2600.0,
+          read_only=True),
+    Param('servo_left.max_us', 2500.0, 'left servo: longest pulse forwarded [us]', low=400.0, high=2600.0,
+          read_only=True),
+    Param('servo_right.min_us', 500.0, 'right servo: shortest pulse forwarded [us]', low=400.0, high=2600.0,
+          read_only=True),
+    Param('servo_right.max_us', 2500.0, 'right servo: longest pulse forwarded [us]', low=400.0, high=2600.0,
+          read_only=True),
     Param('latency_log', '', 'CSV path appended with imu_stamp_ns,arrival_ns,sent_ns (empty: off)',
           read_only=True),
 ]
@@ -174,7 +190,17 @@ class BoardBridge(Node):
         self.rc_pub = self.create_publisher(RcStatus, 'board/rc', STATE_QOS)
         self.link_pub = self.create_publisher(LinkStatus, 'board/link', STATE_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
-        self.create_subscription(ServoCommand, 'servo/command', self._on_servo, COMMAND_QOS)
+        self.cpg_gate = PublisherGate(self, 'servo/command', self.p['cpg_node'])
+        self.foreign_servo_commands = 0
+        self.servo_pulses_clamped = 0
+        self._pulse_limits = tuple((int(math.ceil(self.p[f'servo_{side}.min_us'])),
+                                    int(math.floor(self.p[f'servo_{side}.max_us'])))
+                                   for side in ('left', 'right'))
+        for side, (lo, hi) in zip(('left', 'right'), self._pulse_limits, strict=True):
+            if lo > hi:
+                raise ParameterRangeError(self.get_name(), f'servo_{side}.min_us/max_us', (lo, hi),
+                                          'min_us <= max_us')
+        create_identified_subscription(self, ServoCommand, 'servo/command', self._on_servo, COMMAND_QOS)
 
         self._prev = (time.monotonic(), 0, 0, 0)  # t, frames_rx, bytes_rx, bytes_tx
         self._rates = (0.0, 0.0, 0.0)
@@ -372,14 +398,43 @@ class BoardBridge(Node):
             log.debug(text)
 
     # ------------------------------------------------------------------ executor side
-    def _on_servo(self, msg: ServoCommand) -> None:
+    def _servo_from_cpg(self, gid: bytes | None) -> bool:
+        """Only the graph's star_cpg reaches the board; anyone else is reported once and counted."""
+        trusted, who = self.cpg_gate.check(gid)
+        if not trusted:
+            self.foreign_servo_commands += 1
+            if self.cpg_gate.first_report(who):
+                self.get_logger().error(f'servo/command from {who} ignored: only {self.p["cpg_node"]} '
+                                        'reaches the board')
+        return trusted
+
+    def _clamp_pulses(self, msg: ServoCommand) -> tuple[int, int]:
+        """Pulses inside the calibrated servo limits, whatever the command says (counted)."""
+        out = []
+        for raw, (lo, hi) in zip(msg.pulse_us, self._pulse_limits, strict=True):
+            out.append(min(max(int(raw), lo), hi))
+        if tuple(out) != (int(msg.pulse_us[0]), int(msg.pulse_us[1])):
+            self.servo_pulses_clamped += 1
+            self.get_logger().warning(f'servo/command pulses {list(msg.pulse_us)} us outside the calibrated '
+                                      f'limits {list(self._pulse_limits)}: clamped to {out} '
+                                      f'({self.servo_pulses_clamped} so far)', throttle_duration_sec=1.0)
+        return out[0], out[1]
+
+    def _on_servo(self, msg: ServoCommand, gid: bytes | None = None) -> None:
+        if not self._servo_from_cpg(gid):
+            return
+        try:
+            pulses = self._clamp_pulses(msg)
+        except (TypeError, ValueError) as exc:
+            self.get_logger().error(f'servo/command refused: {exc}')
+            return
         now = time.monotonic_ns()
         with self._lock:
             self._arm_request = bool(msg.armed)
             self._last_servo_mono = now
         try:
             cmd = proto.ServoCmd(sequence=int(msg.sequence) & 0xFFFFFFFF, armed=bool(msg.armed),
-                                 pulse_us=(int(msg.pulse_us[0]), int(msg.pulse_us[1])))
+                                 pulse_us=pulses)
         except (IndexError, ValueError) as exc:
             self.get_logger().error(f'servo/command refused: {exc}')
             return
