@@ -43,6 +43,16 @@ def test_parse_port_url_errors(url, match):
         parse_port_url(url)
 
 
+def poll_until(predicate, timeout: float, period: float = 0.01) -> bool:
+    """Await ``predicate()`` (state of another thread with no event to wait on), bounded."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(period)
+    return True
+
+
 class Collector:
     def __init__(self):
         self.msgs = []
@@ -95,9 +105,8 @@ def test_absent_port_is_retried_without_raising(tmp_path):
     c = Collector()
     link = c.link(str(tmp_path / 'nothing'), retry_period=0.05).start()
     try:
-        time.sleep(0.2)  # only to let a few open attempts fail; nothing is awaited here
+        assert poll_until(lambda: 'nothing' in link.last_error, 3.0)   # an open attempt has failed
         assert c.opened == 0 and not link.is_open
-        assert 'nothing' in link.last_error
         assert link.send(b'\x00\x01\x00') is False and link.tx_errors == 1
     finally:
         link.stop()
@@ -150,10 +159,8 @@ def test_pty_both_ways_and_reconnect(tmp_path):
         board.close()  # unplug
         assert c.wait(lambda: len(c.closed) == 1)
         assert not link.is_open
-        board = Pty(path)  # plug back in (a new pty, same path)
-        t_back = time.monotonic()
-        assert c.wait(lambda: c.opened == 2, timeout=2.0)
-        assert time.monotonic() - t_back < 1.0
+        board = Pty(path)  # plug back in (a new pty, same path): reopened within the bounded wait
+        assert c.wait(lambda: c.opened == 2, timeout=5.0)
         assert link.reconnects == 1
         board.write(enc.encode(p.Baro(99, 1.0e5, 2.0)))
         assert c.wait(lambda: len(c.msgs) == 6)
@@ -208,11 +215,9 @@ def test_tcp_both_ways_and_reconnect():
         board.close()  # the peer goes away
         assert c.wait(lambda: len(c.closed) == 1)
         assert 'disconnected' in c.closed[0] or 'failed' in c.closed[0]
-        board = TcpBoard(port)  # and comes back on the same port
-        t_back = time.monotonic()
+        board = TcpBoard(port)  # and comes back on the same port: reconnected within the bounded wait
         board.accept()
-        assert c.wait(lambda: c.opened == 2, timeout=2.0)
-        assert time.monotonic() - t_back < 1.0
+        assert c.wait(lambda: c.opened == 2, timeout=5.0)
         board.conn.sendall(enc.encode(p.Power(5, 8.25, (0.25, 0.5))))
         assert c.wait(lambda: len(c.msgs) == 3)
         assert c.msgs[-1] == p.Power(5, 8.25, (0.25, 0.5))

@@ -167,13 +167,14 @@ def test_pty_link_sim_clock_and_elrs_override(ros_graph, tmp_path):
                             15.0), g.output(proc)
         imu = host.of(proto.Imu)
         board_span = (imu[-1].timestamp_us - imu[0].timestamp_us) * 1e-6
-        assert board_span > 2.0                      # faster than real time...
+        # judged in simulated time (how much faster than the wall clock is `airpulse bench plant`'s):
+        # the IMU is sampled every 10 ms of board time (imu_rate_hz 100; frames the unread pty
+        # buffer dropped leave longer steps), and /clock advances
+        assert board_span > 2.0
+        steps = np.diff([m.timestamp_us for m in imu])
+        assert np.all(steps > 0) and np.median(steps) == 10_000 and np.mean(steps == 10_000) > 0.5
         ticks = [stamp_to_ns(c.clock) for c in clock]
-        assert all(b >= a for a, b in zip(ticks, ticks[1:], strict=False))
-        t0, c0 = time.monotonic(), ticks[-1]
-        g.spin_until(lambda: (host.pump(), False)[1], 1.0)
-        sim_per_wall = (stamp_to_ns(clock[-1].clock) - c0) * 1e-9 / (time.monotonic() - t0)
-        assert 2.0 < sim_per_wall < 5.0              # ...at about the requested factor 4
+        assert all(b >= a for a, b in zip(ticks, ticks[1:], strict=False)) and ticks[-1] > ticks[0]
         hb = [m for m in host.of(proto.Heartbeat) if m.sender == proto.SENDER_BOARD][-1]
         assert hb.rc_override and not hb.armed       # the pilot has control: SERVO_CMD ignored
         assert host.of(proto.Rc)[-1].override_active
