@@ -97,8 +97,13 @@ def test_fixed_and_topic_references():
 
 
 def test_make_profile_names_and_parameters():
+    traces = {}
     for name in PROFILES:
-        assert isinstance(make_profile(name).at(1.0), Reference)
+        refs = [make_profile(name).at(t) for t in (0.0, 1.0, 5.0, 10.0, 20.0, 40.0)]
+        assert all(math.isfinite(r.pitch) and math.isfinite(r.yaw) and abs(r.pitch) <= math.pi / 2
+                   for r in refs), name
+        traces[name] = tuple((r.pitch, r.yaw) for r in refs)
+    assert len(set(traces.values())) == len(PROFILES)   # each name is a profile of its own
     assert make_profile('ramp', start=0.0, duration=1.0, start_level=0.0, end_level=1.0).at(0.5).pitch == 0.5
     with pytest.raises(ValueError, match='one of step, square, ramp, climb, turn'):
         make_profile('loop')

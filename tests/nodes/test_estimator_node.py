@@ -164,8 +164,9 @@ def test_bad_inputs_through_the_node(harness):
     assert all(finite_attitude(a) for a in h.att)
     assert h.ros.spin_until(lambda: len(h.imu) >= 15, 5.0)
     assert all(finite_imu(m) for m in h.imu)
-    assert any(d.status[0].level == d.status[0].WARN for d in h.diag)
-    assert status is not None
+    warned = [d.status[0].message for d in h.diag if d.status[0].level == d.status[0].WARN]
+    assert any('accel_rejected +' in m for m in warned) and any('time_resets +1' in m for m in warned)
+    assert status.values and status.hardware_id == 'imu'
 
 
 def test_imu_stamped_ahead_of_its_receipt_cannot_take_the_estimator_over(harness):

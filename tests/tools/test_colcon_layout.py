@@ -57,7 +57,7 @@ def test_launch_files_and_configs_installed(colcon_install):
     share = colcon_install / 'airpulse_bringup' / 'share' / 'airpulse_bringup'
     launch = share / 'launch' / 'flight.launch.py'
     assert launch.is_file()
-    compile(launch.read_text(), str(launch), 'exec')  # valid Python (launch is not installable here)
+    compile(launch.read_text(), str(launch), 'exec')  # its graph: tests/tools/test_launch_file.py
     for name in ('sim.yaml', 'esp32.yaml'):
         assert (share / 'config' / name).is_file(), name
 
