@@ -26,77 +26,16 @@ from rosbags.highlevel import AnyReader
 
 from airpulse_bringup.recording import cli as bag_cli
 from airpulse_bringup.recording import reader, repair
+from tests.conftest import REPO
 
 # Topics live under a namespace of this test run, so a graph of another test that happens to share
 # the ROS domain cannot add messages to them.
 NS = f'rectest{os.getpid()}'
 
-# Publisher process (node namespace NS): deterministic values per topic index k, reliable QoS;
-# publishes on a topic only once it has `subs` subscribers (the recorder picked it up); waits
-# for all acks at the end and prints the per-topic counts it sent as JSON.
-PUBLISHER = r'''
-import json, sys, time
-import rclpy
-from rclpy.duration import Duration
-from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy
-from sensor_msgs.msg import Imu
-from airpulse_msgs.msg import Modulation, AttitudeEstimate, CpgState, LinkStatus
-
-rate, duration, late_s, subs = float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
-rclpy.init()
-node = rclpy.create_node('test_publishers', namespace=sys.argv[5])
-rel = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
-latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-def imu(k):
-    m = Imu(); t = time.time_ns()
-    m.header.stamp.sec, m.header.stamp.nanosec = t // 10**9, t % 10**9
-    m.header.frame_id = 'imu_link'; m.angular_velocity.x = k * 1e-3; m.linear_acceleration.z = 9.81
-    m.orientation_covariance[0] = -1.0
-    return m
-def modulation(k):
-    return Modulation(channel=Modulation.CHANNEL_STAR, armed=(k % 2 == 0), a_s=k * 1e-4, delta_d=-k * 1e-5)
-def attitude(k):
-    return AttitudeEstimate(pitch=-k * 1e-3, pitch_slow=0.5, rls_adaptive=(k % 3 == 0))
-def cpg(k):
-    return CpgState(phase_left=k * 0.1, frequency=8.0, a_clamped=(k % 5 == 0))
-
-link = node.create_publisher(LinkStatus, 'board/link', latched)
-link.publish(LinkStatus(connected=True, port='sim://test', frames_rx=42))
-pubs = {'imu/data_raw': [node.create_publisher(Imu, 'imu/data_raw', rel), imu, 0, False],
-        'control/modulation': [node.create_publisher(Modulation, 'control/modulation', rel), modulation, 0,
-                               False],
-        'cpg/state': [node.create_publisher(CpgState, 'cpg/state', rel), cpg, 0, False]}
-deadline = time.monotonic() + 20
-while not any(p[0].get_subscription_count() >= subs for p in pubs.values()) and time.monotonic() < deadline:
-    time.sleep(0.01)
-print('STARTED', flush=True)
-t0 = time.monotonic(); n = 0
-while True:
-    now = time.monotonic() - t0
-    if now >= duration:
-        break
-    if now >= late_s and 'attitude' not in pubs:
-        pubs['attitude'] = [node.create_publisher(AttitudeEstimate, 'attitude', rel), attitude, 0, False]
-    for p in pubs.values():
-        if not p[3]:
-            p[3] = p[0].get_subscription_count() >= subs   # the recorder has picked the topic up
-        if p[3]:
-            p[0].publish(p[1](p[2])); p[2] += 1
-    n += 1
-    time.sleep(max(0.0, t0 + n / rate - time.monotonic()))
-ok = all(p[0].wait_for_all_acked(Duration(seconds=5)) for p in [*pubs.values(), [link]])
-sent = {name: p[2] for name, p in pubs.items()}
-sent['board/link'] = 1
-print('SENT ' + json.dumps(sent) + (' ACKED' if ok else ' NOT-ACKED'), flush=True)
-node.destroy_node(); rclpy.shutdown()
-'''
-
-
 def _start_publishers(g, rate=100.0, duration=10.0, late_s=2.0, subs=1):
     args = [str(rate), str(duration), str(late_s), str(subs), NS]
-    return g.start_command([sys.executable, '-c', PUBLISHER, *args], name='publishers')
+    return g.start_command([sys.executable, '-m', 'tests.helpers.recorder_publishers', *args],
+                           name='publishers', cwd=REPO)
 
 
 def _sent(g, proc) -> dict:
