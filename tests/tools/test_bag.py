@@ -16,6 +16,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.qos import qos_profile_sensor_data
 from rosbags.highlevel import AnyReader
 
+from airpulse_bringup.flight.cli import main as airpulse
 from airpulse_bringup.recording import cli as bag_cli
 from airpulse_bringup.recording import msgdefs, reader, repair, writer
 
@@ -322,7 +323,7 @@ def test_info_and_command(tmp_path, capsys):
     assert '/imu/data_raw' in out and 'sensor_msgs/msg/Imu' in out and 'Messages:          134' in out
     assert bag_cli.main(['repair', str(path)]) == 0
     assert 'complete' in capsys.readouterr().out
-    assert bag_cli.main(['info', str(tmp_path / 'missing')]) == 1
+    assert airpulse(['bag', 'info', str(tmp_path / 'missing')]) == 2
     assert 'no such bag' in capsys.readouterr().err
     messages = list(reader.read_cdr_messages(path, topics=['imu/data_raw']))
     assert len(messages) == 100 and messages[0][1] == 'sensor_msgs/msg/Imu' and messages[0][3] == T0
@@ -344,7 +345,7 @@ def test_bad_use_is_refused(tmp_path):
         writer.BagWriter(tmp_path / 'e')
     with pytest.raises(ValueError, match='compression'):
         writer.BagWriter(tmp_path / 'f', compression='gzip')
-    assert bag_cli.main(['repair', str(tmp_path / 'nothing')]) == 1
+    assert airpulse(['bag', 'repair', str(tmp_path / 'nothing')]) == 2
 
 
 def test_unknown_type_recorded_without_definition(tmp_path, capsys):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from airpulse_bringup.analysis.estimate_offline import CSV_COLUMNS, LEGACY_COLUMNS, main
+from airpulse_bringup.flight.cli import main as airpulse
 from airpulse_estimator.bench import synthetic_flight, tilt_error_rad
 from tests.conftest import FLIGHT_LOG
 
@@ -131,16 +132,16 @@ def test_params_file_and_overrides(tmp_path, capsys):
 ])
 def test_bad_parameters_are_refused(tmp_path, capsys, args, message):
     make_bag(tmp_path / 'flight', seconds=0.2, with_cpg=False)
-    assert main([str(tmp_path / 'flight'), '-o', str(tmp_path / 'o.csv'), *args]) == 2
+    assert airpulse(['estimate', str(tmp_path / 'flight'), '-o', str(tmp_path / 'o.csv'), *args]) == 2
     assert message in capsys.readouterr().err
 
 
 def test_bad_inputs_are_reported(tmp_path, capsys):
-    assert main([str(tmp_path / 'missing'), '-o', str(tmp_path / 'o.csv')]) == 2
+    assert airpulse(['estimate', str(tmp_path / 'missing'), '-o', str(tmp_path / 'o.csv')]) == 2
     assert 'no such file' in capsys.readouterr().err
     broken = tmp_path / 'broken.csv'
     broken.write_text('ax_x,ax_y\n1000,0.1\n1010,abc\n')
-    assert main([str(broken), '-o', str(tmp_path / 'o.csv')]) == 2
+    assert airpulse(['estimate', str(broken), '-o', str(tmp_path / 'o.csv')]) == 2
     assert 'broken.csv:3' in capsys.readouterr().err
     from std_msgs.msg import Float64
 
@@ -148,9 +149,9 @@ def test_bad_inputs_are_reported(tmp_path, capsys):
 
     with BagWriter(tmp_path / 'other') as bag:
         bag.write_message('something', Float64(data=1.0), T0_NS)
-    assert main([str(tmp_path / 'other'), '-o', str(tmp_path / 'o.csv')]) == 2
+    assert airpulse(['estimate', str(tmp_path / 'other'), '-o', str(tmp_path / 'o.csv')]) == 2
     assert 'no imu/data_raw' in capsys.readouterr().err
     # an existing, non-empty output bag is not overwritten
     make_bag(tmp_path / 'flight', seconds=0.2, with_cpg=False)
-    assert main([str(tmp_path / 'flight'), '-o', str(tmp_path / 'other')]) == 2
+    assert airpulse(['estimate', str(tmp_path / 'flight'), '-o', str(tmp_path / 'other')]) == 2
     assert 'already exists' in capsys.readouterr().err

@@ -12,6 +12,7 @@ from scipy import signal
 
 from airpulse_bringup.analysis import identify as ident
 from airpulse_bringup.analysis import oe
+from airpulse_bringup.flight.cli import main as airpulse
 from tests.conftest import FLIGHT_LOG
 from tests.tools.test_bag_reader import stamp, write_test_bag
 
@@ -133,7 +134,7 @@ def test_command_on_a_bag_writes_json_and_plot(tmp_path, capsys):
     text = capsys.readouterr().out
     assert 'chosen T_pitch(s)' in text and 'asymptotically stable' in text
     # a bag without the command topics: a clear error, exit 2
-    assert ident.main([str(bag), '--input', 'command']) == 2
+    assert airpulse(['identify', str(bag), '--input', 'command']) == 2
     assert 'control/status' in capsys.readouterr().err
 
 

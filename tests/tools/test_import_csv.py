@@ -19,6 +19,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from airpulse_bringup.analysis import import_csv
+from airpulse_bringup.flight.cli import main as airpulse
 
 G0 = 9.80665
 IMU = ('ax', 'ay', 'az', 'wx', 'wy', 'wz')
@@ -167,19 +168,19 @@ def test_malformed_file_names_the_line(log_path, tmp_path, capsys):
     bad = tmp_path / 'bad.csv'
     bad.write_text(''.join(lines))
     bag = tmp_path / 'bad_bag'
-    assert import_csv.main([str(bad), str(bag)]) == 2
+    assert airpulse(['import-csv', str(bad), str(bag)]) == 2
     err = capsys.readouterr().err
     assert 'bad.csv:100:' in err and 'Target_pitch_y' in err and "'abc'" in err, err
     assert not bag.exists()
 
     short = tmp_path / 'short.csv'
     short.write_text(''.join(lines[:50]) + '1,2,3\n' + ''.join(lines[51:60]))
-    assert import_csv.main([str(short), str(tmp_path / 'short_bag')]) == 2
+    assert airpulse(['import-csv', str(short), str(tmp_path / 'short_bag')]) == 2
     assert 'short.csv:51:' in capsys.readouterr().err
 
 
 def test_refuses_an_existing_bag(log_path, imported, capsys):
-    assert import_csv.main([str(log_path), str(imported)]) == 2
+    assert airpulse(['import-csv', str(log_path), str(imported)]) == 2
     assert 'already exists' in capsys.readouterr().err
     assert read_all(imported)   # untouched and still readable
 

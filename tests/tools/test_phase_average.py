@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from airpulse_bringup.analysis import phase_average as pa
+from airpulse_bringup.flight.cli import main as airpulse
 from tests.tools.test_bag_reader import stamp, write_test_bag
 
 F0 = 3.25          # Hz, the paper's flapping frequency
@@ -171,8 +172,9 @@ def test_command_on_a_flight_bag(tmp_path, capsys, with_cpg):
 
 def test_command_errors(tmp_path, capsys):
     bag = _bag(tmp_path)
-    assert pa.main([str(bag), '--topic', 'attitude', '--field', 'no_such']) == 2
+    assert airpulse(['phase-average', str(bag), '--topic', 'attitude', '--field', 'no_such']) == 2
     assert 'no field' in capsys.readouterr().err
-    assert pa.main([str(bag), '--topic', 'attitude', '--field', 'pitch', '--phase-source', 'servo']) == 2
+    assert airpulse(['phase-average', str(bag), '--topic', 'attitude', '--field', 'pitch',
+                     '--phase-source', 'servo']) == 2
     assert 'servo/command' in capsys.readouterr().err
-    assert pa.main([str(tmp_path / 'nope'), '--topic', 'attitude', '--field', 'pitch']) == 2
+    assert airpulse(['phase-average', str(tmp_path / 'nope'), '--topic', 'attitude', '--field', 'pitch']) == 2

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from airpulse_bringup.analysis import import_csv, metrics, report
+from airpulse_bringup.flight.cli import main as airpulse
 
 FIGURES = ('pitch.png', 'yaw.png', 'servo.png', 'power.png', 'accel.png')
 G0 = 9.80665
@@ -268,6 +269,6 @@ def test_bag_without_attitude_is_refused(tmp_path, capsys):
 
     with BagWriter(tmp_path / 'b') as w:
         w.write_message('board/power', PowerStatus(bus_voltage=8.2), 10**18)
-    assert report.main([str(tmp_path / 'b')]) == 2
+    assert airpulse(['report', str(tmp_path / 'b')]) == 2
     err = capsys.readouterr().err
     assert 'no attitude estimate' in err and 'board/power' in err

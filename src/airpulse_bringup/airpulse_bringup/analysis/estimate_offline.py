@@ -344,30 +344,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--no-unwrap', action='store_true',
                     help='legacy CSV: keep the gyro as logged (wrapped modulo 655.36 deg/s)')
     args = ap.parse_args(argv)
-    try:
-        p = resolve_parameters(args.params_file, args.param)
-        flight = read_input(args.input, unwrap=not args.no_unwrap)
-        print(f'airpulse estimate: {flight.source}')
-        for note in flight.notes:
-            print(f'  {note}')
-        result = run(flight, p)
-        if not result.rows:
-            raise AnalysisError(f'{args.input}: no IMU sample produced an estimate '
-                                f'(counters: {result.counters})')
-        out = Path(args.output)
-        written = []
-        if out.suffix.lower() == '.csv':
-            write_csv(out, result, flight)
-            written.append(f'{out} ({len(result.rows)} rows)')
-        else:
-            counts = write_bag(out, result, p)
-            written.append(f'{out} (bag: ' + ', '.join(f'{k} {v}' for k, v in counts().items()) + ')')
-            if args.csv_too:
-                write_csv(Path(args.csv_too), result, flight)
-                written.append(f'{args.csv_too} ({len(result.rows)} rows)')
-    except AnalysisError as exc:
-        print(f'airpulse estimate: error: {exc}', file=sys.stderr)
-        return 2
+    # bad input (AnalysisError, OSError) ends in one line at the `airpulse` dispatcher (flight/cli.py)
+    p = resolve_parameters(args.params_file, args.param)
+    flight = read_input(args.input, unwrap=not args.no_unwrap)
+    print(f'airpulse estimate: {flight.source}')
+    for note in flight.notes:
+        print(f'  {note}')
+    result = run(flight, p)
+    if not result.rows:
+        raise AnalysisError(f'{args.input}: no IMU sample produced an estimate '
+                            f'(counters: {result.counters})')
+    out = Path(args.output)
+    written = []
+    if out.suffix.lower() == '.csv':
+        write_csv(out, result, flight)
+        written.append(f'{out} ({len(result.rows)} rows)')
+    else:
+        counts = write_bag(out, result, p)
+        written.append(f'{out} (bag: ' + ', '.join(f'{k} {v}' for k, v in counts().items()) + ')')
+        if args.csv_too:
+            write_csv(Path(args.csv_too), result, flight)
+            written.append(f'{args.csv_too} ({len(result.rows)} rows)')
     c = result.counters
     speed = result.seconds / result.cpu_seconds if result.cpu_seconds > 0 else math.inf
     print(f'  {c["published"]} estimates from {c["samples"]} IMU samples over {result.seconds:.2f} s of '

@@ -84,13 +84,13 @@ def identify(v, y, dt, orders=DEFAULT_ORDERS, max_delay=30, delays_per_order=2, 
     v = np.asarray(v, float)
     y = np.asarray(y, float)
     if v.shape != y.shape or v.ndim != 1:
-        raise ValueError('v and y must be 1-D arrays of the same length')
+        raise AnalysisError('v and y must be 1-D arrays of the same length')
     if len(y) < 50:
-        raise ValueError(f'too few samples for identification ({len(y)} < 50)')
+        raise AnalysisError(f'too few samples for identification ({len(y)} < 50)')
     if not (np.all(np.isfinite(v)) and np.all(np.isfinite(y))):
-        raise ValueError('v and y must be finite (NaN or inf in the data)')
+        raise AnalysisError('v and y must be finite (NaN or inf in the data)')
     if np.ptp(v) == 0:
-        raise ValueError('the input is constant over the interval: nothing to identify')
+        raise AnalysisError('the input is constant over the interval: nothing to identify')
     ns = sorted({n for n, _ in orders})
     scan = list(range(0, int(max_delay) + 1)) if delays is None else sorted({int(d) for d in delays})
     arx = arx_prescreen(v, y, dt, orders=ns, delays=scan)
@@ -154,7 +154,7 @@ def _resample(tv, v, ty, y, start, end, dt=None):
     ov, oy = np.argsort(tv, kind='stable'), np.argsort(ty, kind='stable')
     tv, v, ty, y = tv[ov], v[ov], ty[oy], y[oy]
     if len(ty) < 2 or len(tv) < 1:
-        raise ValueError('not enough input/output samples')
+        raise AnalysisError('not enough input/output samples')
     t_origin = float(ty[0])
     tv, ty = tv - t_origin, ty - t_origin          # relative seconds: no epoch round-off
     if dt is None:
@@ -163,7 +163,7 @@ def _resample(tv, v, ty, y, start, end, dt=None):
     lo = max(0.0, tv[0]) if start is None else float(start)
     hi = ty[-1] if end is None else min(ty[-1], float(end))
     if hi - lo < 20 * dt:
-        raise ValueError(f'interval too short: [{lo:.3f}, {hi:.3f}] s')
+        raise AnalysisError(f'interval too short: [{lo:.3f}, {hi:.3f}] s')
     t = lo + dt * np.arange(int(np.floor((hi - lo) / dt + 1e-6)) + 1)
     yy = np.interp(t, ty, y)
     idx = np.searchsorted(tv, t + 1e-3 * dt, side='right') - 1   # the input sample held at t
@@ -302,9 +302,9 @@ def load_io(path, axis='pitch', input_kind='reference', start=None, end=None) ->
     seconds from the first output sample.
     """
     if axis not in ('pitch', 'yaw'):
-        raise ValueError(f"axis must be 'pitch' or 'yaw', not {axis!r}")
+        raise AnalysisError(f"axis must be 'pitch' or 'yaw', not {axis!r}")
     if input_kind not in ('reference', 'command'):
-        raise ValueError(f"input must be 'reference' or 'command', not {input_kind!r}")
+        raise AnalysisError(f"input must be 'reference' or 'command', not {input_kind!r}")
     log = open_log(path, ('attitude', 'setpoint', 'status', 'modulation'))
     if isinstance(log, LegacyLog):
         return _load_csv(log, axis, input_kind, start, end)
@@ -370,11 +370,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--plot', default=None, help='write measured vs simulated output (PNG)')
     ap.add_argument('--runners-up', type=int, default=4, help='runners-up to print')
     args = ap.parse_args(argv)
+    # bad input (AnalysisError, OSError) ends in one line at the `airpulse` dispatcher (flight/cli.py)
     try:
         data = load_io(args.bag, args.axis, args.input, args.start, args.end)
-    except (OSError, ValueError, KeyError) as exc:
-        print(f'airpulse identify: {exc}', file=sys.stderr)
-        return 2
+    except KeyError as exc:  # a legacy log without the signal (legacy_log names it)
+        raise AnalysisError(str(exc).strip('"')) from None
     max_delay = int(round(args.max_delay / data.dt))
     print(f'{data.source}: {data.input_name} -> {data.output_name}, {len(data.t)} samples at '
           f'{1 / data.dt:.1f} Hz, interval [{data.t[0]:.2f}, {data.t[-1]:.2f}] s')
@@ -382,11 +382,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f'  note: {note}')
     try:
         result = identify(data.v, data.y, data.dt, orders=args.orders, max_delay=max_delay,
-                          delays_per_order=args.delays_per_order, n_refine=args.starts,
-                          f_scale=args.f_scale)
-    except (ValueError, RuntimeError) as exc:
-        print(f'airpulse identify: {exc}', file=sys.stderr)
-        return 2
+                          delays_per_order=args.delays_per_order, n_refine=args.starts, f_scale=args.f_scale)
+    except AnalysisError as exc:  # the data's problem: name the file it came from
+        raise AnalysisError(f'{args.bag}: {exc}') from None
     u = data.units_out
     model_name = 'T' if args.input == 'reference' else 'G_u'
     print(f'\n{"rank":<5}{"order":<16}{"delay":>10}{"fit %":>8}{"RMSE " + u:>11}{"BIC":>10}  '

@@ -140,13 +140,16 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
     """Convert a legacy CSV into a bag at ``bag_path``; returns a summary dict.
 
     ``summary['counts']`` maps each topic to its message count (``imu/data_raw``
-    equals ``LegacyLog.rows``, the complete IMU rows). Raises
+    equals ``LegacyLog.rows``, the complete IMU rows); ``summary['nonfinite_cells']``
+    counts the NaN/inf cells per signal (not imported, like blanks) and
+    ``summary['imu_rows_nonfinite']`` the IMU rows that lost their sample to one. Raises
     :class:`airpulse_bringup.analysis.errors.AnalysisError` for a malformed file
     (before anything is written) and FileExistsError if the bag exists.
     """
     from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
     from sensor_msgs.msg import Imu
 
+    from airpulse_bringup.analysis.errors import AnalysisError
     from airpulse_bringup.analysis.legacy_log import MOUNTING_NOTE, read_legacy_csv
     from airpulse_bringup.recording.cdr import serialize
     from airpulse_bringup.recording.writer import BagWriter
@@ -161,7 +164,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
     legacy = read_legacy_csv(csv_path)
     missing = [n for n in ('ax', 'ay', 'az', 'wx', 'wy', 'wz') if n not in legacy.signals]
     if missing:
-        raise ValueError(f'{csv_path}: no IMU signal(s) {missing}; cannot import')
+        raise AnalysisError(f'{csv_path}: no IMU signal(s) {missing}; cannot import')
 
     if trial == 'auto':
         trial = 'yaw' if _nonzero(legacy, 'Roll_offset') else 'pitch'
@@ -336,7 +339,8 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
     span = (rows[-1][0] - rows[0][0]) * 1e-9 if rows else 0.0
     return {'bag': str(bag_path), 'counts': counts, 'imu_rows': legacy.rows, 'trial': trial,
             'channel': channel, 'duration_s': span, 'mounting': MOUNTING_NOTE,
-            'first_line': legacy.first_line}
+            'first_line': legacy.first_line, 'nonfinite_cells': legacy.nonfinite_cells(),
+            'imu_rows_nonfinite': legacy.imu_rows_nonfinite()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -355,21 +359,17 @@ def main(argv: list[str] | None = None) -> int:
                         help='keep the legacy gyro as logged (it wraps modulo 655.36 deg/s)')
     args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
 
-    from airpulse_bringup.analysis.errors import AnalysisError
-
-    try:
-        summary = convert(args.csv, args.bag, trial=args.trial, channel=args.channel,
-                          unwrap_gyro=args.unwrap_gyro)
-    except AnalysisError as exc:
-        print(f'airpulse import-csv: malformed log: {exc}', file=sys.stderr)
-        return 2
-    except (FileExistsError, ValueError, OSError) as exc:
-        print(f'airpulse import-csv: {exc}', file=sys.stderr)
-        return 2
+    # bad input (AnalysisError, OSError) ends in one line at the `airpulse` dispatcher (flight/cli.py)
+    summary = convert(args.csv, args.bag, trial=args.trial, channel=args.channel,
+                      unwrap_gyro=args.unwrap_gyro)
     print(summary['mounting'])
     print(f'{args.csv} -> {summary["bag"]}: {summary["trial"]} trial, {summary["channel"]} channel, '
           f'{summary["duration_s"]:.2f} s, {summary["imu_rows"]} complete IMU rows '
           f'(from line {summary["first_line"]}; the first data row is dropped as the start-up artefact)')
+    if summary['nonfinite_cells']:
+        print(f'{args.csv}: {sum(summary["nonfinite_cells"].values())} NaN/inf cells not imported ('
+              + ', '.join(f'{name} {n}' for name, n in summary['nonfinite_cells'].items())
+              + f'); {summary["imu_rows_nonfinite"]} IMU rows with one are not IMU samples', file=sys.stderr)
     width = max(len(t) for t in summary['counts'])
     for topic, n in summary['counts'].items():
         print(f'  {topic:<{width}}  {TOPICS[topic]:<38} {n:>6} msgs')

@@ -80,6 +80,7 @@ class LegacyLog:
     signals: dict[str, tuple[np.ndarray, np.ndarray]]
     _times: np.ndarray = field(repr=False)   # (rows, signals) ms, NaN = blank
     _values: np.ndarray = field(repr=False)  # (rows, signals) as logged, NaN = blank
+    _nonfinite: np.ndarray | None = field(default=None, repr=False)  # (rows, signals) a NaN/inf cell
     first_line: int = 2
     """File line number (1-based) of the first kept data row."""
 
@@ -101,6 +102,20 @@ class LegacyLog:
         """Boolean mask over kept rows: True where all of ax..wz are present."""
         cols = [self._col(n) for n in IMU_SIGNALS]
         return np.all(np.isfinite(self._values[:, cols]), axis=1) & np.isfinite(self._times[:, cols[0]])
+
+    def nonfinite_cells(self) -> dict[str, int]:
+        """NaN/inf value cells per signal (kept rows; treated as blanks), only the non-zero ones."""
+        if self._nonfinite is None:
+            return {}
+        counts = np.count_nonzero(self._nonfinite, axis=0)
+        return {name: int(n) for name, n in zip(self.names, counts, strict=True) if n}
+
+    def imu_rows_nonfinite(self) -> int:
+        """Rows whose IMU sample is incomplete because of a NaN/inf cell (not a blank)."""
+        if self._nonfinite is None:
+            return 0
+        cols = [self._col(n) for n in IMU_SIGNALS]
+        return int(np.count_nonzero(np.any(self._nonfinite[:, cols], axis=1)))
 
     @property
     def rows(self) -> int:
@@ -211,7 +226,8 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
     the header is ``NAME_x, NAME_y`` pairs; every data row has the header's
     number of fields (an entirely blank line is skipped); a cell is blank or
     a number; in a pair both cells are blank or both present; times are
-    finite. A non-finite value (``nan``/``inf``) is treated as a blank.
+    finite. A non-finite value (``nan``/``inf``) is treated as a blank and
+    counted (:meth:`LegacyLog.nonfinite_cells`).
     The first data row (the start-up artefact) is dropped unless
     ``drop_first_row`` is False.
     """
@@ -251,6 +267,7 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
         nan = math.nan
         times: list[list[float]] = []
         values: list[list[float]] = []
+        nonfinite: list[list[bool]] = []
         line_numbers: list[int] = []
         try:
             for row in reader:
@@ -261,6 +278,7 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
                     raise AnalysisError(f'{path}:{line}: {len(row)} fields, header has {width}')
                 trow = [nan] * len(names)
                 vrow = [nan] * len(names)
+                frow = [False] * len(names)
                 for k, name in enumerate(names):
                     cx, cy = row[2 * k].strip(), row[2 * k + 1].strip()
                     if not cx and not cy:
@@ -276,8 +294,11 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
                     if math.isfinite(vy):
                         trow[k] = tx
                         vrow[k] = vy
+                    else:
+                        frow[k] = True
                 times.append(trow)
                 values.append(vrow)
+                nonfinite.append(frow)
                 line_numbers.append(line)
         except csv.Error as exc:
             raise AnalysisError(f'{path}:{reader.line_num}: {exc}') from None
@@ -285,7 +306,7 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
             raise AnalysisError(f'{path}: cannot read: {exc}') from None
 
     if drop_first_row and times:
-        times, values, line_numbers = times[1:], values[1:], line_numbers[1:]
+        times, values, line_numbers, nonfinite = times[1:], values[1:], line_numbers[1:], nonfinite[1:]
     if not times:
         raise AnalysisError(f'{path}: no data rows after the header')
     t_arr = np.asarray(times, dtype=np.float64)
@@ -295,4 +316,4 @@ def read_legacy_csv(path: str | Path, drop_first_row: bool = True) -> LegacyLog:
         keep = np.isfinite(v_arr[:, k])
         signals[name] = (t_arr[keep, k] / 1000.0, v_arr[keep, k].copy())
     return LegacyLog(path=path, names=names, signals=signals, _times=t_arr, _values=v_arr,
-                     first_line=line_numbers[0])
+                     _nonfinite=np.asarray(nonfinite, dtype=bool), first_line=line_numbers[0])

@@ -57,6 +57,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg, optimize, signal
 
+from airpulse_bringup.analysis.errors import AnalysisError
+
 __all__ = [
     'Candidate', 'OEModel', 'arx_prescreen', 'blas_single_thread', 'complex_list', 'dominant_poles',
     'fit_oe', 'fit_percent', 'format_roots', 'linear_delay_scan', 'rmse', 'simulate_oe',
@@ -532,7 +534,7 @@ def fit_oe(v, y, dt, n, m, d, seed_poles=(), n_refine=2, f_scale=1.0, max_nfev=N
     with ``least_squares(loss='soft_l1', f_scale=f_scale)`` and the lowest cost kept.
     """
     if not 1 <= m < n:
-        raise ValueError(f'need 1 <= m < n, got n={n}, m={m}')
+        raise AnalysisError(f'need 1 <= m < n, got n={n}, m={m}')
     v = np.asarray(v, float)
     y = np.asarray(y, float)
     seeds = [np.asarray(p, complex) for p in seed_poles if p is not None and len(p) == n]
@@ -549,7 +551,7 @@ def fit_oe(v, y, dt, n, m, d, seed_poles=(), n_refine=2, f_scale=1.0, max_nfev=N
         if np.isfinite(cost):
             starts.append((cost, prob, th))
     if not starts:
-        raise RuntimeError(f'no usable seed for n={n}, m={m}, d={d}')
+        raise AnalysisError(f'no usable seed for n={n}, m={m}, d={d}')
     starts.sort(key=lambda s: s[0])
     best = None
     for _, prob, th in starts[: max(1, n_refine)]:

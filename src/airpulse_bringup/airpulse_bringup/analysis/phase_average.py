@@ -117,7 +117,7 @@ def cycle_starts_from_phase(t: np.ndarray, phase: np.ndarray, phase0: float = 0.
     if len(t) < 2:
         return np.zeros(0)
     if np.median(np.diff(ph)) < 0:
-        raise ValueError('the CPG phase decreases: not a forward-running rhythm')
+        raise AnalysisError('the CPG phase decreases: not a forward-running rhythm')
     k_lo = math.ceil((ph[0] - phase0) / TWO_PI)
     k_hi = math.floor((ph[-1] - phase0) / TWO_PI)
     if k_hi < k_lo:
@@ -148,7 +148,7 @@ def cycle_starts_from_servo(t: np.ndarray, angle: np.ndarray, direction: str = '
     command written ``zeta sin(omega) + delta``. Crossings closer than half a period
     (jitter) are merged."""
     if direction not in ('down', 'up'):
-        raise ValueError(f"direction must be 'down' or 'up', not {direction!r}")
+        raise AnalysisError(f"direction must be 'down' or 'up', not {direction!r}")
     t = np.asarray(t, float)
     y = np.asarray(angle, float)
     ok = np.isfinite(t) & np.isfinite(y)
@@ -176,11 +176,11 @@ def lowpass(t: np.ndarray, x: np.ndarray, cutoff_hz: float, order: int = 4) -> n
     x = np.asarray(x, float)
     fs = 1.0 / float(np.median(np.diff(t)))
     if not 0 < cutoff_hz < fs / 2:
-        raise ValueError(f'low-pass cutoff {cutoff_hz} Hz must be in (0, {fs / 2:.4g}) Hz '
+        raise AnalysisError(f'low-pass cutoff {cutoff_hz} Hz must be in (0, {fs / 2:.4g}) Hz '
                          f'(Nyquist of the {fs:.4g} Hz signal)')
     sos = signal.butter(order, cutoff_hz, btype='low', fs=fs, output='sos')
     if len(x) <= 3 * (2 * len(sos) + 1):
-        raise ValueError(f'signal too short ({len(x)} samples) for the low-pass filter')
+        raise AnalysisError(f'signal too short ({len(x)} samples) for the low-pass filter')
     return signal.sosfiltfilt(sos, x)
 
 
@@ -202,13 +202,13 @@ def phase_average(t, x, cycle_starts, cycles: int | None = 40, n_points: int = 2
     order = np.argsort(t, kind='stable')
     t, x = t[order], x[order]
     if len(t) < 4:
-        raise ValueError('signal has fewer than 4 finite samples')
+        raise AnalysisError('signal has fewer than 4 finite samples')
     if lowpass_hz:
         x = lowpass(t, x, lowpass_hz)
     starts = np.asarray(cycle_starts, float)
     starts = starts[(starts >= t[0]) & (starts <= t[-1])]
     if len(starts) < 2:
-        raise ValueError(f'fewer than one complete wingbeat within the signal '
+        raise AnalysisError(f'fewer than one complete wingbeat within the signal '
                          f'({len(starts)} cycle boundaries in [{t[0]:.3f}, {t[-1]:.3f}] s)')
     periods_all = np.diff(starts)
     median_period = float(np.median(periods_all))
@@ -228,13 +228,13 @@ def phase_average(t, x, cycle_starts, cycles: int | None = 40, n_points: int = 2
     usable = np.asarray(usable, int)
     n_total = len(usable)
     if n_total == 0:
-        raise ValueError('no complete wingbeat with enough signal samples (signal slower than the '
+        raise AnalysisError('no complete wingbeat with enough signal samples (signal slower than the '
                          'wingbeat, or gaps)')
     if cycles is None or cycles >= n_total:
         used = usable
     else:
         if cycles < 1:
-            raise ValueError(f'cycles must be >= 1, got {cycles}')
+            raise AnalysisError(f'cycles must be >= 1, got {cycles}')
         if select == 'middle':
             first = (n_total - cycles) // 2
         elif select == 'first':
@@ -242,7 +242,7 @@ def phase_average(t, x, cycle_starts, cycles: int | None = 40, n_points: int = 2
         elif select == 'last':
             first = n_total - cycles
         else:
-            raise ValueError(f"select must be 'middle', 'first' or 'last', not {select!r}")
+            raise AnalysisError(f"select must be 'middle', 'first' or 'last', not {select!r}")
         used = usable[first:first + cycles]
     tau = np.arange(n_points) / n_points
     mat = np.empty((len(used), n_points))
@@ -365,21 +365,21 @@ def main(argv: list[str] | None = None) -> int:
     if args.points < 8:
         print('airpulse phase-average: --points must be >= 8', file=sys.stderr)
         return 2
+    # bad input (AnalysisError, OSError) ends in one line at the `airpulse` dispatcher (flight/cli.py)
+    t, x, starts, src = load_bag_signal(args.bag, args.topic, args.field, args.phase_source, args.wing,
+                                        args.servo_crossing)
+    x = x * args.scale
+    t_first = float(t[0])
+    keep = np.ones(len(t), bool)
+    if args.start is not None:
+        keep &= t >= t_first + args.start
+    if args.end is not None:
+        keep &= t <= t_first + args.end
     try:
-        t, x, starts, src = load_bag_signal(args.bag, args.topic, args.field, args.phase_source, args.wing,
-                                            args.servo_crossing)
-        x = x * args.scale
-        t_first = float(t[0])
-        keep = np.ones(len(t), bool)
-        if args.start is not None:
-            keep &= t >= t_first + args.start
-        if args.end is not None:
-            keep &= t <= t_first + args.end
         res = phase_average(t[keep], x[keep], starts, cycles=args.cycles or None, n_points=args.points,
                             select=args.select, lowpass_hz=args.lowpass, max_gap_fraction=args.max_gap)
-    except (AnalysisError, ValueError, OSError) as exc:
-        print(f'airpulse phase-average: {exc}', file=sys.stderr)
-        return 2
+    except AnalysisError as exc:  # the data's problem: name the file it came from
+        raise AnalysisError(f'{args.bag}: {exc}') from None
     res.info.update({'topic': args.topic, 'field': args.field, 'segmentation': src, 'scale': args.scale})
     s = res.summary()
     label = f'{args.topic}.{args.field}' + (f' × {args.scale:g}' if args.scale != 1.0 else '')

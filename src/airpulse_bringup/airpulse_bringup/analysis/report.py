@@ -37,7 +37,6 @@ from typing import Any
 
 import numpy as np
 
-from airpulse_bringup.analysis.errors import AnalysisError
 from airpulse_bringup.analysis.metrics import (
     G0,
     SETTLE_S,
@@ -246,11 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.settle < 0 or args.step_exclusion < 0:
         print('airpulse report: --settle and --step-exclusion must be >= 0', file=sys.stderr)
         return 2
-    try:
-        summary = write_report(args.bag, args.out, settle_s=args.settle, step_exclusion_s=args.step_exclusion)
-    except (AnalysisError, OSError) as exc:
-        print(f'airpulse report: {exc}', file=sys.stderr)
-        return 2
+    # bad input (AnalysisError, OSError) ends in one line at the `airpulse` dispatcher (flight/cli.py)
+    summary = write_report(args.bag, args.out, settle_s=args.settle, step_exclusion_s=args.step_exclusion)
     print(format_summary(summary))
     print(f'  figures: {", ".join(Path(p).name for p in summary["figures"])} and summary.json in '
           f'{Path(summary["figures"][0]).parent}')

@@ -39,8 +39,26 @@ def usage() -> str:
     return DISPATCHER.usage()
 
 
+def _input_errors() -> tuple[type[BaseException], ...]:
+    """What a command raises for bad input: each subpackage's error class, and OSError (a file
+    that cannot be opened, read or written, a full disk); the message names the file."""
+    from airpulse_bringup.analysis.errors import AnalysisError
+    from airpulse_bringup.recording.errors import BagError
+
+    return (AnalysisError, BagError, OSError)
+
+
 def main(argv: list[str] | None = None) -> int:
-    return DISPATCHER.main(argv)
+    """``airpulse COMMAND ...``; bad input ends every command here in one line and exit 2."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        return DISPATCHER.main(argv)
+    except _input_errors() as exc:  # evaluated only when something was raised
+        name = argv[0] if argv else 'airpulse'
+        if name == 'bag' and len(argv) > 1:
+            name = f'bag {argv[1]}'
+        print(f'airpulse {name}: {exc}', file=sys.stderr)
+        return 2
 
 
 if __name__ == '__main__':

@@ -58,14 +58,16 @@ def main(argv: list[str] | None = None) -> int:
     p_repair = sub.add_parser('repair', help='rebuild summaries and metadata.yaml after a crash')
     p_repair.add_argument('bag')
     args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    try:
-        if args.cmd == 'info':
-            print(format_info(reader.info(args.bag), args.bag if Path(args.bag).is_dir() else ''))
-        else:
-            repair.repair(args.bag)
-    except (BagError, OSError) as exc:
-        print(f'airpulse bag {args.cmd}: {exc}', file=sys.stderr)
-        return 1
+    # bad input (BagError, OSError) ends in one line at the `airpulse` dispatcher (flight/cli.py)
+    if args.cmd == 'info':
+        meta = reader.info(args.bag)
+        try:
+            text = format_info(meta, args.bag if Path(args.bag).is_dir() else '')
+        except (KeyError, TypeError, AttributeError, ValueError) as exc:
+            raise BagError(f'{args.bag}: malformed bag information ({type(exc).__name__}: {exc})') from None
+        print(text)
+    else:
+        repair.repair(args.bag)
     return 0
 
 

@@ -148,8 +148,24 @@ def info(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     meta = path / 'metadata.yaml' if path.is_dir() else None
     if meta is not None and meta.is_file():
-        data = yaml.safe_load(meta.read_text(encoding='utf-8'))
-        return data['rosbag2_bagfile_information']
+        try:
+            data = yaml.safe_load(meta.read_text(encoding='utf-8'))
+        except UnicodeDecodeError as exc:
+            raise BagError(f'{meta}: not a rosbag2 metadata file (not utf-8 text: {exc.reason} at byte '
+                           f'{exc.start})') from None
+        except yaml.YAMLError as exc:
+            where = getattr(exc, 'problem_mark', None)
+            line = f' at line {where.line + 1}' if where is not None else ''
+            raise BagError(f'{meta}: not a rosbag2 metadata file (YAML error{line}: '
+                           f'{getattr(exc, "problem", None) or exc})') from None
+        info = data.get('rosbag2_bagfile_information') if isinstance(data, dict) else None
+        missing = [k for k in ('starting_time', 'duration', 'message_count', 'relative_file_paths',
+                               'topics_with_message_count')
+                   if not isinstance(info, dict) or k not in info]
+        if missing:
+            raise BagError(f'{meta}: not a rosbag2 metadata file (no rosbag2_bagfile_information'
+                           + ('' if info is None else ' ' + ', '.join(missing)) + ')')
+        return info
     return scan(path)['rosbag2_bagfile_information']
 
 
