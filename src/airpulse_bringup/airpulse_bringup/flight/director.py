@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import secrets
 import signal
 import sys
 import threading
@@ -34,6 +35,7 @@ from airpulse_bringup.flight.graph import (
     NODES,
     ComposedGraph,
     ProcessGraph,
+    airpulse_nodes_on,
     config_file,
     executable_path,
     free_tcp_port,
@@ -47,6 +49,7 @@ EXIT_NODE_DIED = 3
 EXIT_LINK_LOST = 4
 EXIT_NO_BOARD = 5
 EXIT_DISARMED_ELSEWHERE = 6
+EXIT_DOMAIN_BUSY = 7
 EXIT_INTERRUPTED = 130
 IMU_WAIT_S = 2.0       # after the board heartbeat, for its IMU frames (the bridge's imu_timeout is 0.5 s)
 RECORDER_WAIT_S = 10.0  # for the recorder's subscriptions to every flight topic before arming
@@ -349,11 +352,22 @@ def fly_main(argv: list[str]) -> int:
 def fly_graph(args, simulated: bool, port: str | None) -> int:
     """Fly the graph; ``simulated`` selects config/sim.yaml, and starts a
     ``sim_board`` unless ``port`` names one already running."""
-    domain_id = args.domain_id if args.domain_id is not None else pick_domain_id()
+    if args.domain_id is not None:
+        busy = airpulse_nodes_on(args.domain_id)
+        if busy:
+            print(f'airpulse: ROS_DOMAIN_ID {args.domain_id} already has AirPulse nodes ({", ".join(busy)}): '
+                  'another flight is on it; pick another --domain-id', file=sys.stderr, flush=True)
+            return EXIT_DOMAIN_BUSY
+        domain_id = args.domain_id
+    else:
+        try:
+            domain_id = pick_domain_id()
+        except RuntimeError as exc:
+            print(f'airpulse: {exc}', file=sys.stderr, flush=True)
+            return EXIT_DOMAIN_BUSY
     os.environ.update(graph_environment(domain_id))
     kind = 'sim' if simulated else 'flight'
-    stamp = datetime.now().strftime('%Y%m%d-%H%M%S')
-    bag = (args.bag or Path('bags') / f'{kind}-{args.channel}-{stamp}').resolve()
+    bag = (args.bag or Path('bags') / run_name(kind, args.channel)).resolve()
     run_dir = Path(f'{bag}.logs')
     run_dir.mkdir(parents=True, exist_ok=True)
 
@@ -415,6 +429,12 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
     if code in (0, EXIT_NODE_DIED, EXIT_LINK_LOST, EXIT_INTERRUPTED) and not args.no_record:
         code = _finish_bag(bag, args, code)
     return code
+
+
+def run_name(kind: str, channel: str) -> str:
+    """``<kind>-<channel>-<time>-<pid>-<random>``: unique per flight, even for two started in one second
+    (they would share a run folder, hence the overrides file naming each one's board port)."""
+    return f'{kind}-{channel}-{datetime.now().strftime("%Y%m%d-%H%M%S")}-{os.getpid()}-{secrets.token_hex(3)}'
 
 
 def _finish_bag(bag: Path, args, code: int) -> int:

@@ -82,13 +82,51 @@ def domain_range(environ: dict | None = None) -> tuple[int, int]:
     return low, high
 
 
-def pick_domain_id(index: int | None = None) -> int:
-    """A ROS_DOMAIN_ID for a new graph in :func:`domain_range`: random, or the ``index``-th of this
-    process (distinct per index within the range, spread by process id across processes)."""
+#: node names of an AirPulse graph (its nodes and the flight director's)
+AIRPULSE_NODE_NAMES = frozenset(NODES) | {'flight_director', 'flight_director_probe'}
+DOMAIN_PROBE_S = 1.5        # node names arrive after participant and endpoint discovery (0.2-1 s loaded)
+
+
+def airpulse_nodes_on(domain_id: int, seconds: float = DOMAIN_PROBE_S) -> list[str]:
+    """AirPulse node names already on ``domain_id`` (loopback discovery), from a short probe."""
+    import rclpy
+
+    previous = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    try:
+        node = rclpy.create_node('airpulse_domain_probe', context=context)
+        deadline = time.monotonic() + seconds
+        while True:
+            found = sorted({n for n in node.get_node_names() if n in AIRPULSE_NODE_NAMES})
+            if found or time.monotonic() >= deadline:
+                node.destroy_node()
+                return found
+            time.sleep(0.05)
+    finally:
+        rclpy.try_shutdown(context=context)
+        if previous is None:
+            os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
+        else:
+            os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = previous
+
+
+def pick_domain_id(index: int | None = None, tries: int = 8) -> int:
+    """A ROS_DOMAIN_ID for a new graph in :func:`domain_range`.
+
+    ``index`` given (tests): the ``index``-th of this process, distinct per index within the range,
+    spread by process id across processes, no probe. Otherwise random candidates, each checked free
+    of AirPulse nodes by :func:`airpulse_nodes_on`; RuntimeError if ``tries`` are all taken."""
     low, high = domain_range()
-    if index is None:
-        return random.randint(low, high)
-    return low + (os.getpid() * 7 + index) % (high - low)
+    if index is not None:
+        return low + (os.getpid() * 7 + index) % (high - low)
+    candidates = random.sample(range(low, high + 1), min(tries, high - low + 1))
+    for domain_id in candidates:
+        if not airpulse_nodes_on(domain_id):
+            return domain_id
+    raise RuntimeError(f'no free ROS_DOMAIN_ID: {len(candidates)} tried in {low}-{high}, each has AirPulse '
+                       'nodes; pass --domain-id')
 
 
 def free_tcp_port() -> int:
