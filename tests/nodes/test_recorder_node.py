@@ -266,3 +266,65 @@ def test_best_effort_publisher_joining_downgrades_the_subscription(ros_context, 
     with open(tmp_path / 'qos' / 'qos_0.mcap', 'rb') as f:
         (channel,) = make_reader(f).get_summary().channels.values()
     assert yaml.safe_load(channel.metadata['offered_qos_profiles']) == offered
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real 384 KiB tmpfs (needs root or CAP_SYS_ADMIN; skipped, with the reason, elsewhere)."""
+    mnt = tmp_path / 'disk'
+    mnt.mkdir()
+    res = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=384k', 'tmpfs', str(mnt)],
+                         capture_output=True, text=True)
+    if res.returncode != 0:
+        why = res.stderr.strip() or f'mount exited {res.returncode}'
+        pytest.skip(f'cannot mount a small tmpfs for the full-disk test: {why}')
+    try:
+        yield mnt
+    finally:
+        subprocess.run(['umount', '-l', str(mnt)], capture_output=True)
+
+
+def test_full_disk_stops_the_recording_not_the_recorder(ros_graph, small_disk, capsys):
+    """The bag on a disk that fills up mid-recording (a real tmpfs, ENOSPC): the recorder says so
+    once, keeps running and taking messages, exits cleanly on SIGINT; the bag is repairable; repair
+    in place on the still-full disk fails in one line and leaves nothing beside the bag, and succeeds
+    once there is room."""
+    from sensor_msgs.msg import Imu
+
+    g = ros_graph
+    path = small_disk / 'bag'
+    rec = g.start('recorder', '-p', f'bag:={path}', '-p', f'include_regex:=^/{NS}/',
+                  '-p', 'compression:=none', '-p', 'chunk_duration_s:=0.1', '-p', 'discovery_period_s:=0.2')
+    assert g.wait_for_node('recorder'), g.output(rec)
+    pubs = _start_publishers(g, rate=500.0, duration=4.0, late_s=100.0, subs=1)
+    assert g.wait_for_subscribers(f'{NS}/imu/data_raw', 1, timeout=20), g.output(rec)
+    seen = g.collect(f'{NS}/imu/data_raw', Imu)
+    stopped = 'recording stopped: cannot write'
+    assert g.spin_until(lambda: stopped in g.output(rec), timeout=30), g.output(rec)
+    n_at_failure = len(seen)
+    # the publishers go on for their 4 s and every message is still taken (acknowledged)
+    _wait_exit(g, pubs, 60)
+    assert _sent(g, pubs)['imu/data_raw'] > n_at_failure
+    assert rec.poll() is None, g.output(rec)
+    assert g.stop(rec, signal.SIGINT) == 0, g.output(rec)
+    out = g.output(rec)
+    assert out.count(stopped) == 1 and 'No space left on device' in out
+    assert 'Traceback' not in out and 'recording stopped early' in out
+    assert not (path / 'metadata.yaml').exists()
+    before = {p.name: p.read_bytes() for p in path.iterdir()}
+
+    # repair in place on the full disk: one line, exit 2, nothing left beside the bag, bag untouched
+    from airpulse_bringup.flight.cli import main as airpulse
+
+    assert airpulse(['bag', 'repair', str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert '\n' not in err and 'No space left on device' in err, err
+    assert {p.name: p.read_bytes() for p in path.iterdir()} == before
+
+    # room again: repaired in place, read by rosbags, no debris
+    subprocess.run(['mount', '-o', 'remount,size=16m', str(small_disk)], check=True)
+    assert airpulse(['bag', 'repair', str(path)]) == 0
+    assert sorted(p.name for p in path.iterdir()) == ['bag_0.mcap', 'metadata.yaml']
+    imu = _rosbags(path)[f'/{NS}/imu/data_raw']
+    assert len(imu) >= 50
+    assert [m.angular_velocity.x for _, m in imu] == pytest.approx([k * 1e-3 for k in range(len(imu))])

@@ -28,7 +28,12 @@ docs/architecture.md, "Recording". The node is a thin layer over
 - the bag's chunks are closed at most ``chunk_duration_s`` apart, so a SIGKILL
   loses about a second; ``airpulse bag repair`` restores the rest;
 - on SIGINT or SIGTERM the recorder keeps taking messages until the topics are
-  quiet (``drain_s`` at most), then writes the summary and ``metadata.yaml``.
+  quiet (``drain_s`` at most), then writes the summary and ``metadata.yaml``;
+- a write that fails (a full disk, ENOSPC, or any other OSError) stops the
+  recording, not the node: it is logged once, the file is closed as it is
+  (every chunk written before stays, ``airpulse bag repair`` restores the
+  summary and ``metadata.yaml``), later messages are taken and counted in
+  ``dropped_after_failure``, and the flight goes on.
 """
 
 from __future__ import annotations
@@ -153,6 +158,8 @@ class RecorderNode(Node):
         self._skipped: set[str] = set()
         self.received: dict[str, int] = {}
         self._last_message_ns = 0
+        self.write_error: OSError | None = None  # the write that stopped the recording
+        self.dropped_after_failure = 0
         self._stop_requested_ns: int | None = None
         self.on_stopped = None  # called once recording has stopped (main(): shut rclpy down)
         self.stopped = False
@@ -215,10 +222,16 @@ class RecorderNode(Node):
 
         def write(data: bytes, info) -> None:
             now = clock.now().nanoseconds if use_sim_time else time.time_ns()
-            bag_write(topic, data, now, info.get('source_timestamp') or now,
-                      info.get('publication_sequence_number') or 0)
             received[topic] += 1
             self._last_message_ns = now
+            if self.write_error is not None:
+                self.dropped_after_failure += 1
+                return
+            try:
+                bag_write(topic, data, now, info.get('source_timestamp') or now,
+                          info.get('publication_sequence_number') or 0)
+            except OSError as exc:
+                self._write_failed(exc)
 
         def on_message(data: bytes, info) -> None:
             write(data, info)
@@ -245,6 +258,18 @@ class RecorderNode(Node):
                         write(*taken)
             except InvalidHandle:  # resubscribed meanwhile (QoS adaptation)
                 continue
+
+    def _write_failed(self, exc: OSError) -> None:
+        """Stop recording after a failed write (say so once); the node and the flight go on."""
+        if self.write_error is not None:
+            return
+        self.write_error = exc
+        self.dropped_after_failure += 1
+        self.bag.abandon()
+        self.get_logger().error(
+            f'recording stopped: cannot write {self.bag_path}: {exc.strerror or exc}; the bag keeps what '
+            f'was written ({sum(self.received.values()) - 1} messages taken so far), repair it with '
+            f'`airpulse bag repair {self.bag_path}` once there is room; the flight goes on')
 
     def subscription_qos(self, topic: str) -> QoSProfile | None:
         """The QoS the recorder subscribes ``topic`` (absolute name) with; None if not recorded."""
@@ -277,7 +302,11 @@ class RecorderNode(Node):
     def _tick(self) -> None:
         if self.stopped:
             return
-        self.bag.flush_if_due()
+        if self.write_error is None:
+            try:
+                self.bag.flush_if_due()
+            except OSError as exc:
+                self._write_failed(exc)
         if self._stop_requested_ns is not None:
             now = time.monotonic_ns()
             waited = now - self._stop_requested_ns
@@ -301,7 +330,23 @@ class RecorderNode(Node):
         if undestroyed:
             print(f'[recorder] {undestroyed} subscriptions were gone with the context', file=sys.stderr,
                   flush=True)
-        meta = self.bag.close()
+        if self.write_error is None:
+            try:
+                meta = self.bag.close()
+            except OSError as exc:
+                self.write_error = exc
+                self.bag.abandon()
+                print(f'[recorder] {self.bag_path}: cannot finish the bag: {exc.strerror or exc}; repair it '
+                      f'with `airpulse bag repair {self.bag_path}`', file=sys.stderr, flush=True)
+                return
+        else:
+            # the logger may be shut down already: plain stderr
+            why = self.write_error.strerror or self.write_error
+            print(f'[recorder] {self.bag_path}: recording stopped early ({why}); '
+                  f'{self.dropped_after_failure} messages not written; repair it with '
+                  f'`airpulse bag repair {self.bag_path}`',
+                  file=sys.stderr, flush=True)
+            return
         info = meta['rosbag2_bagfile_information']
         # the logger may be shut down already: plain stderr
         print(f'[recorder] {self.bag_path}: {info["message_count"]} messages, {len(self._subs)} topics, '

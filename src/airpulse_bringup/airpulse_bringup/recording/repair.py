@@ -59,74 +59,79 @@ def _recover_file(path: Path, metadata: dict[str, Any] | None = None) -> tuple[i
         for t in metadata['rosbag2_bagfile_information']['topics_with_message_count']:
             md = t['topic_metadata']
             qos[md['name']] = _qos_text(md.get('offered_qos_profiles') or [])
-    with open(path, 'rb') as src, open(tmp, 'wb') as dst:
-        writer = Writer(dst, compression=_chunk_compression(path), enable_data_crcs=True)
-        started = False
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        pending_channels: dict[int, Channel] = {}
+    try:
+        with open(path, 'rb') as src, open(tmp, 'wb') as dst:
+            writer = Writer(dst, compression=_chunk_compression(path), enable_data_crcs=True)
+            started = False
+            schema_ids: dict[int, int] = {}
+            channel_ids: dict[int, int] = {}
+            pending_channels: dict[int, Channel] = {}
 
-        def start(profile: str = PROFILE, library: str = '') -> None:
-            nonlocal started
-            if not started:
-                library = (library + '; repaired by airpulse bag repair').lstrip('; ')
-                writer.start(profile=profile, library=library)
-                started = True
+            def start(profile: str = PROFILE, library: str = '') -> None:
+                nonlocal started
+                if not started:
+                    library = (library + '; repaired by airpulse bag repair').lstrip('; ')
+                    writer.start(profile=profile, library=library)
+                    started = True
 
-        def handle(record) -> None:
-            nonlocal kept
-            if isinstance(record, Header):
-                start(record.profile, record.library)
-            elif isinstance(record, Schema):
-                start()
-                if record.id not in schema_ids:
-                    schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
-            elif isinstance(record, Channel):
-                start()
-                if record.id not in channel_ids:
-                    if record.schema_id and record.schema_id not in schema_ids:
-                        pending_channels[record.id] = record
-                        return
-                    channel_metadata = dict(record.metadata)
-                    if record.topic in qos:
-                        channel_metadata['offered_qos_profiles'] = qos[record.topic]
-                    channel_ids[record.id] = writer.register_channel(
-                        record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0),
-                        channel_metadata)
-            elif isinstance(record, Message):
-                start()
-                if record.channel_id not in channel_ids and record.channel_id in pending_channels:
-                    handle(pending_channels.pop(record.channel_id))
-                if record.channel_id in channel_ids:
-                    writer.add_message(channel_ids[record.channel_id], record.log_time, record.data,
-                                       record.publish_time, record.sequence)
-                    kept += 1
-            elif isinstance(record, Metadata):
-                start()
-                if record.name != 'rosbag2':
-                    writer.add_metadata(record.name, dict(record.metadata))
+            def handle(record) -> None:
+                nonlocal kept
+                if isinstance(record, Header):
+                    start(record.profile, record.library)
+                elif isinstance(record, Schema):
+                    start()
+                    if record.id not in schema_ids:
+                        schema_ids[record.id] = writer.register_schema(record.name, record.encoding,
+                                                                       record.data)
+                elif isinstance(record, Channel):
+                    start()
+                    if record.id not in channel_ids:
+                        if record.schema_id and record.schema_id not in schema_ids:
+                            pending_channels[record.id] = record
+                            return
+                        channel_metadata = dict(record.metadata)
+                        if record.topic in qos:
+                            channel_metadata['offered_qos_profiles'] = qos[record.topic]
+                        channel_ids[record.id] = writer.register_channel(
+                            record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0),
+                            channel_metadata)
+                elif isinstance(record, Message):
+                    start()
+                    if record.channel_id not in channel_ids and record.channel_id in pending_channels:
+                        handle(pending_channels.pop(record.channel_id))
+                    if record.channel_id in channel_ids:
+                        writer.add_message(channel_ids[record.channel_id], record.log_time, record.data,
+                                           record.publish_time, record.sequence)
+                        kept += 1
+                elif isinstance(record, Metadata):
+                    start()
+                    if record.name != 'rosbag2':
+                        writer.add_metadata(record.name, dict(record.metadata))
 
-        try:
-            for record in StreamReader(src, emit_chunks=True, record_size_limit=2**31).records:
-                if isinstance(record, Chunk):
-                    try:
-                        inner = breakup_chunk(record, validate_crc=True)
-                    except DAMAGED:  # a corrupt chunk (bad CRC, cut short): drop it, keep going
-                        truncated = True
-                        continue
-                    for r in inner:
-                        handle(r)
-                else:
-                    handle(record)
-        except DAMAGED:  # the truncated tail (EndOfFile, struct errors, bad magic)
-            truncated = True
-        start()
-        if metadata is not None:
-            writer.add_metadata('rosbag2', rosbag2_metadata_record(metadata))
-        writer.finish()
-        dst.flush()
-        os.fsync(dst.fileno())
-    os.replace(tmp, path)
+            try:
+                for record in StreamReader(src, emit_chunks=True, record_size_limit=2**31).records:
+                    if isinstance(record, Chunk):
+                        try:
+                            inner = breakup_chunk(record, validate_crc=True)
+                        except DAMAGED:  # a corrupt chunk (bad CRC, cut short): drop it, keep going
+                            truncated = True
+                            continue
+                        for r in inner:
+                            handle(r)
+                    else:
+                        handle(record)
+            except DAMAGED:  # the truncated tail (EndOfFile, struct errors, bad magic)
+                truncated = True
+            start()
+            if metadata is not None:
+                writer.add_metadata('rosbag2', rosbag2_metadata_record(metadata))
+            writer.finish()
+            dst.flush()
+            os.fsync(dst.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # no debris beside the bag (e.g. a full disk), the original untouched
+        raise
     return kept, truncated
 
 

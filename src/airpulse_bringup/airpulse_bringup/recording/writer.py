@@ -329,6 +329,18 @@ class BagWriter:
                 self._write_metadata()
             return self._metadata()
 
+    def abandon(self) -> None:
+        """Close the current file as it is, without a summary (after a write failed, e.g. a full
+        disk: the file holds every chunk written before and ``airpulse bag repair`` restores it)."""
+        with self._lock:
+            self._closed = True
+            stream, self._stream, self._writer = self._stream, None, None
+            if stream is not None:
+                try:
+                    stream.close()
+                except OSError:
+                    pass  # the buffered tail could not be written either: repair drops it
+
     def __enter__(self) -> BagWriter:
         return self
 
@@ -407,5 +419,9 @@ def rosbag2_metadata_record(metadata: dict[str, Any]) -> dict[str, str]:
 
 def write_metadata_file(path: Path, metadata: dict[str, Any]) -> None:
     tmp = path / 'metadata.yaml.tmp'
-    tmp.write_text(yaml.safe_dump(metadata, sort_keys=False, default_flow_style=False), encoding='utf-8')
-    os.replace(tmp, path / 'metadata.yaml')
+    try:
+        tmp.write_text(yaml.safe_dump(metadata, sort_keys=False, default_flow_style=False), encoding='utf-8')
+        os.replace(tmp, path / 'metadata.yaml')
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # no debris (e.g. a full disk)
+        raise
