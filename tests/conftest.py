@@ -236,3 +236,11 @@ def flight_log() -> Path:
     if not FLIGHT_LOG.is_file():
         pytest.fail(f'the example flight log is missing: {FLIGHT_LOG}')
     return FLIGHT_LOG
+
+
+def pytest_collection_modifyitems(config, items):
+    """The ``graph`` marker (docs/architecture.md, "Contributing") on every test that starts a ROS
+    graph of processes: everything in tests/graph and any test using the ``ros_graph`` fixture."""
+    for item in items:
+        if item.nodeid.startswith('tests/graph/') or 'ros_graph' in getattr(item, 'fixturenames', ()):
+            item.add_marker(pytest.mark.graph)

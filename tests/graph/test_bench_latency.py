@@ -6,7 +6,11 @@ from __future__ import annotations
 import json
 import subprocess
 
+import pytest
+
 from tests.conftest import VENV_BIN, allocate_domain_id, graph_env
+
+pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 KEYS = {'model', 'imu_rate_hz', 'realtime', 'p50_ms', 'p99_ms', 'max_ms', 'loss_pct'}
 

@@ -22,6 +22,8 @@ import pytest
 
 from tests.conftest import REPO, allocate_domain_id, graph_env
 
+pytestmark = [pytest.mark.graph, pytest.mark.slow]   # flights of 20-60 s
+
 # a progress line two seconds or more into the armed flight
 FLYING = r't\s+([2-9]|\d\d)\.\d/\d+ s'
 AIRPULSE = str(Path(sys.executable).parent / 'airpulse')

@@ -24,7 +24,7 @@ EXECUTABLES = {
 # The module fixture runs a whole `colcon build` (cmake + rosidl for airpulse_msgs): 85 s on an idle
 # 2-core machine, several minutes on a loaded one. pytest-timeout counts fixture setup against the
 # first test, so the suite-wide 300 s would cut the build off; allow the build's own 600 s bound.
-pytestmark = pytest.mark.timeout(900)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]   # a colcon build
 
 
 @pytest.fixture(scope='module')

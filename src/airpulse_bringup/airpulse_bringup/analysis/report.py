@@ -98,18 +98,20 @@ def _plot_pitch(f: FlightSeries, summary, out: Path, settle_s, step_exclusion_s)
     ax.set_ylabel('pitch [deg] (+ nose down)')
     ax.legend(loc='upper right', fontsize=8, ncol=4)
     if has_mod:
-        ax = axes[1]
-        if f.channel == 'star':
-            ax.plot(f.t_mod, f.u_pitch, color='tab:red', lw=1.0)
-            ax.set_ylabel('A_s [-]')
-        else:
-            ax.plot(f.t_mod, np.degrees(f.u_pitch), color='tab:red', lw=1.0)
-            ax.set_ylabel('delta_s [deg]')
-        ax.set_title(f'pitch modulation command ({f.channel} channel, {f.modulation_topic})', fontsize=9)
+        _plot_command(axes[1], f, f.u_pitch, 'tab:red', ('A_s [-]', 'delta_s [deg]'),
+                      f'pitch modulation command ({f.channel} channel, {f.modulation_topic})')
     _mark_flight(f, *axes)
     path = out / 'pitch.png'
     fig.savefig(path)
     return path
+
+
+def _plot_command(ax, f: FlightSeries, u, color: str, labels: tuple[str, str], title: str) -> None:
+    """A modulation command: amplitude A [-] on the STAR channel, offset delta [deg] otherwise."""
+    star = f.channel == 'star'
+    ax.plot(f.t_mod, u if star else np.degrees(u), color=color, lw=1.0)
+    ax.set_ylabel(labels[0] if star else labels[1])
+    ax.set_title(title, fontsize=9)
 
 
 def _plot_yaw(f: FlightSeries, summary, out: Path) -> Path:
@@ -126,14 +128,8 @@ def _plot_yaw(f: FlightSeries, summary, out: Path) -> Path:
     ax.set_ylabel('yaw [deg] (+ CCW from above)')
     ax.legend(loc='upper right', fontsize=8)
     if has_mod:
-        ax = axes[1]
-        if f.channel == 'star':
-            ax.plot(f.t_mod, f.u_yaw, color='tab:purple', lw=1.0)
-            ax.set_ylabel('A_d [-]')
-        else:
-            ax.plot(f.t_mod, np.degrees(f.u_yaw), color='tab:purple', lw=1.0)
-            ax.set_ylabel('delta_d [deg]')
-        ax.set_title('differential (yaw) modulation command', fontsize=9)
+        _plot_command(axes[1], f, f.u_yaw, 'tab:purple', ('A_d [-]', 'delta_d [deg]'),
+                      'differential (yaw) modulation command')
     _mark_flight(f, *axes)
     path = out / 'yaw.png'
     fig.savefig(path)
