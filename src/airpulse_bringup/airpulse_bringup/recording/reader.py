@@ -165,6 +165,7 @@ def info(path: str | Path) -> dict[str, Any]:
         if missing:
             raise BagError(f'{meta}: not a rosbag2 metadata file (no rosbag2_bagfile_information'
                            + ('' if info is None else ' ' + ', '.join(missing)) + ')')
+        assert isinstance(info, dict)   # nothing missing: a dict with every key
         return info
     return scan(path)['rosbag2_bagfile_information']
 
