@@ -247,7 +247,8 @@ def test_board_link_loss_disarms(ros_context):
     from airpulse_ros import STATE_QOS
 
     rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0)
-    link_pub = rig.probe.create_publisher(LinkStatus, 'board/link', STATE_QOS)
+    # the graph's bridge by name: the controller takes board/link from no other node
+    link_pub = ros_context.create_node('board_bridge').create_publisher(LinkStatus, 'board/link', STATE_QOS)
     assert ros_context.spin_until(lambda: link_pub.get_subscription_count() >= 1, 10.0)
     link_pub.publish(LinkStatus(connected=True, port='tcp://127.0.0.1:5760'))
     assert rig.pump(lambda: rig.node.link_connected is True)

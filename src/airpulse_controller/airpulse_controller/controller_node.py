@@ -283,7 +283,8 @@ class AttitudeControllerNode(Node):
         self.create_subscription(AttitudeSetpoint, 'attitude/setpoint', self._on_setpoint, COMMAND_QOS)
         self.create_service(SetBool, 'arm', self._on_arm)
         self.realtime = declare_realtime(self, priority=44)   # applied by run_node / the composed graph
-        self.create_subscription(LinkStatus, 'board/link', self._on_link, STATE_QOS)
+        self.link_gate = PublisherGate(self, 'board/link', 'board_bridge')
+        create_identified_subscription(self, LinkStatus, 'board/link', self._on_link, STATE_QOS)
         self.create_timer(min(self.p['estimate_timeout'] / 2.0, 0.05), timer_callback(self._on_timer))
         self.get_logger().info(
             f'channel {self.channel}: pitch Kp/Ki/Kd {self.p["pitch_kp"]}/{self.p["pitch_ki"]}/'
@@ -406,7 +407,12 @@ class AttitudeControllerNode(Node):
                 found.append(ns.rstrip('/') + '/' + name)
         return found
 
-    def _on_link(self, msg: LinkStatus) -> None:
+    def _on_link(self, msg: LinkStatus, gid: bytes | None = None) -> None:
+        trusted, who = self.link_gate.check(gid)
+        if not trusted:   # only the graph's bridge speaks for the board
+            if self.link_gate.first_report(who):
+                self.get_logger().error(f'board/link from {who} ignored: not the graph\'s board_bridge')
+            return
         self._emit(self.supervisor.on_link(self._now_ns(), bool(msg.connected), msg.port, msg.heartbeat_age))
 
     def _on_arm(self, request, response):

@@ -114,7 +114,10 @@ def _director_class():
             self.link_was_up = False
             self.link_lost = False
             self.probe = FlightProbe(**kwargs)
-            self.create_subscription(LinkStatus, 'board/link', self._on_link, STATE_QOS)
+            from airpulse_ros.identity import PublisherGate, create_identified_subscription
+
+            self.link_gate = PublisherGate(self, 'board/link', 'board_bridge')
+            create_identified_subscription(self, LinkStatus, 'board/link', self._on_link, STATE_QOS)
             self.create_subscription(PowerStatus, 'board/power', self._on_power, 10)
             self.arm_client = self.create_client(SetBool, ARM_SERVICE)
 
@@ -134,7 +137,9 @@ def _director_class():
             self.probe.destroy_node()
             return super().destroy_node()
 
-        def _on_link(self, msg):
+        def _on_link(self, msg, gid=None):
+            if not self.link_gate.check(gid)[0]:     # only the graph's bridge speaks for the board
+                return
             self.link = msg
             if msg.connected:
                 self.link_was_up = True
