@@ -668,7 +668,10 @@ class Flight:
         if self.director.link_lost:
             raise FlightError('board link lost (no heartbeat); controller disarmed, flight stopped',
                               EXIT_LINK_LOST)
-        others = self.director.arm_clients()
+        found: list[str] = []
+        # the caller's client may reach this node's graph cache after its request did (loaded machine)
+        _wait(lambda: bool(found.extend(self.director.arm_clients()) or found), 2.0, period=0.1)
+        others = sorted(set(found))
         who = ('by ' + ', '.join(others)) if others else 'by a node no longer on the graph'
         raise FlightError(f'the controller was disarmed {who} (arm service clients other than the flight '
                           'director); flight stopped', EXIT_DISARMED_ELSEWHERE)
