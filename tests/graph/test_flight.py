@@ -284,7 +284,8 @@ def test_sigint_stops_everything(tmp_path):
     run = Run(['sim', '--duration', '60', '--bag', str(bag), '--no-report'], tmp_path)
     run.wait_for_line(r'armed', 60)
     pids = run.pids()
-    assert len(pids) == 6
+    assert set(pids) == {'recorder', 'ground_station', 'sim_board', 'board_bridge', 'estimator',
+                         'attitude_controller', 'star_cpg'}
     os.killpg(run.proc.pid, signal.SIGINT)   # Ctrl-C in a terminal signals the whole group
     code = run.wait(60)
     assert code == 130, run.output[-3000:]
