@@ -242,4 +242,5 @@ class Board:
 
 
 def main():
+    time.sleep_ms(1000)      # a window for Ctrl-C (the REPL) before the link takes the USB port
     Board().run()

@@ -1,9 +1,11 @@
 """The board's configuration: pin map, buses, rates, limits (the one place to change them).
 
-Defaults are for an Espressif ESP32-S3-DevKitC-1 (N8R8) with the AirPulse
-sensor board of the paper (Methods, "Fabrication of robot components"):
-ICM-42688-P on SPI; BMM350, BMP390L and two INA219 on one I2C bus; two PWM
-wing servos; the ELRS receiver on a UART (CRSF, 420000 baud). Pins are GPIO
+Defaults are for an Espressif ESP32-S3-DevKitC-1-N16R8 (the paper's module,
+ESP32-S3-WROOM-1-N16R8; its GPIO 19/20 are the native USB and 35-37 the
+octal PSRAM, so none of those is used here) wired to the sensors of the
+paper's board (Methods, "Fabrication of robot components"): ICM-42688-P on
+SPI; BMM350, BMP390L and two INA219 on one I2C bus; two PWM wing servos; the
+ELRS receiver on a UART (CRSF, 420000 baud). Pins are GPIO
 numbers. Change a value here, redeploy (firmware/README.md); nothing else
 in the firmware names a pin.
 """

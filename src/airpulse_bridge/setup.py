@@ -5,14 +5,15 @@ from setuptools import find_packages, setup
 
 package_name = 'airpulse_bridge'
 # The board firmware's portable core (firmware/airpulse_fw at the repo top, firmware/README.md)
-# installs with this package as the importable package airpulse_fw: sim_board runs it.
+# installs with this package as the importable package airpulse_fw: sim_board runs it, and
+# `airpulse firmware deploy` copies it (with its drivers) onto the board.
 FIRMWARE_CORE = os.path.join('..', '..', 'firmware', 'airpulse_fw')
 
 setup(
     name=package_name,
     version='0.1.0',
-    packages=find_packages(exclude=['test']) + ['airpulse_fw'],
-    package_dir={'airpulse_fw': FIRMWARE_CORE},
+    packages=find_packages(exclude=['test']) + ['airpulse_fw', 'airpulse_fw.drivers'],
+    package_dir={'airpulse_fw': FIRMWARE_CORE, 'airpulse_fw.drivers': os.path.join(FIRMWARE_CORE, 'drivers')},
     # the plant's measured tables (sim/data/README.md): beside the module, and in the ament share
     package_data={package_name: ['sim/data/*.csv', 'sim/data/README.md']},
     data_files=[

@@ -90,3 +90,9 @@ def test_mpy_cross_rejects_what_micropython_cannot_compile(tmp_path):
 def test_every_firmware_file_is_compiled():
     names = {str(p.relative_to(FIRMWARE)) for p in FIRMWARE_FILES}
     assert {'main.py', 'airpulse_fw/protocol.py', 'airpulse_fw/core.py'} <= names
+
+
+def test_protocol_doc_names_the_firmware_as_the_board_reference():
+    doc = (REPO / 'docs' / 'protocol.md').read_text()
+    head = doc[:doc.index('## 1.')]
+    assert 'board side: **`firmware/`**' in head and 'firmware/airpulse_fw/protocol.py' in head

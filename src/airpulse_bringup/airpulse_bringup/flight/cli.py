@@ -16,6 +16,8 @@ COMMANDS: Commands = {
             'fly the simulated robot closed-loop (the main job)'),
     'fly': ('airpulse_bringup.flight.director:fly_main', 'fly the real board: the graph on --port URL'),
     'run': ('airpulse_bringup.flight.director:run_main', 'start one node as `ros2 run` would'),
+    'firmware': ('airpulse_bringup.flight.firmware_deploy:main',
+                 'the board firmware: `firmware deploy --port PORT` (mpremote)'),
     'import-csv': ('airpulse_bringup.analysis.import_csv:main',
                    'convert a legacy ground-station CSV to a bag'),
     'report': ('airpulse_bringup.analysis.report:main', 'flight report figures and summary from a bag'),
