@@ -50,7 +50,7 @@ ROS_PACKAGES = {
     'ament_index_python', 'rosidl_runtime_py', 'rclpy_message_converter', 'type_description_interfaces',
 }
 #: Python packages that ship inside another ROS package
-PROVIDED_BY = {'airpulse_ros': 'airpulse_msgs'}
+PROVIDED_BY = {'airpulse_ros': 'airpulse_msgs', 'airpulse_fw': 'airpulse_bridge'}
 #: needed at run time without a static import: the recorder and the ground station import the
 #: message types of the graph's topics by name (``/diagnostics``: diagnostic_msgs/DiagnosticArray)
 RUN_TIME_ONLY = {'airpulse_bringup': {'diagnostic_msgs'}}
