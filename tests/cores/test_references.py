@@ -107,3 +107,17 @@ def test_make_profile_names_and_parameters():
     assert make_profile('ramp', start=0.0, duration=1.0, start_level=0.0, end_level=1.0).at(0.5).pitch == 0.5
     with pytest.raises(ValueError, match='one of step, square, ramp, climb, turn'):
         make_profile('loop')
+
+
+def test_topic_setpoint_pitch_clamped_to_its_documented_range():
+    """attitude/setpoint of 1e9 rad (a rogue publisher) becomes the +-90 deg bound, counted."""
+    import math
+
+    t = TopicReference(fallback=FixedReference(-0.5, 0.0).at(0.0))
+    t.update(1e9, 1e9, True)
+    r = t.at(0.0)
+    assert r.pitch == math.pi / 2 and -math.pi <= r.yaw <= math.pi and t.clamped == 1
+    t.update(-1e9, 0.0, False)
+    assert t.at(0.0).pitch == -math.pi / 2 and t.clamped == 2
+    t.update(-0.6, 0.25, False)
+    assert t.at(0.0).pitch == -0.6 and t.at(0.0).yaw == 0.25 and t.clamped == 2

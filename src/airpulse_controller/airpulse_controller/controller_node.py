@@ -13,7 +13,7 @@ Topics
   (``airpulse_estimator.heading``: defined near -90 deg pitch, where the Euler
   ``yaw`` jumps).
 - in  ``attitude/setpoint`` (airpulse_msgs/AttitudeSetpoint): used when
-  ``reference`` = "topic".
+  ``reference`` = "topic"; non-finite refused, pitch clamped to +-90 deg.
 - out ``control/modulation`` (airpulse_msgs/Modulation, COMMAND_QOS): one per
   attitude estimate, computed in its callback; header.stamp and source_stamp
   are the estimate's header.stamp (the IMU sample's stamp).
@@ -430,10 +430,14 @@ class AttitudeControllerNode(Node):
 
     # -- estimates -----------------------------------------------------------
     def _on_setpoint(self, msg: AttitudeSetpoint) -> None:
+        clamped = self.topic_reference.clamped
         try:
             self.topic_reference.update(msg.pitch, msg.yaw, msg.track_yaw)
         except ValueError as exc:
             self.get_logger().warning(f'attitude/setpoint ignored: {exc}', throttle_duration_sec=1.0)
+        if self.topic_reference.clamped != clamped:
+            self.get_logger().warning(f'attitude/setpoint pitch {msg.pitch!r} rad clamped to +-90 deg '
+                                      f'({self.topic_reference.clamped} so far)', throttle_duration_sec=1.0)
 
     def _on_attitude(self, msg: AttitudeEstimate, gid: bytes | None = None) -> None:
         trusted, who = self.estimator_gate.check(gid)

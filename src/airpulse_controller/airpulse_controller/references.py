@@ -83,17 +83,31 @@ class FixedReference:
         return self.reference
 
 
+SETPOINT_PITCH_LIMIT = math.pi / 2
+"""|pitch| bound of a topic setpoint [rad]: the range of ``pitch_setpoint_deg`` (-90..90 deg)."""
+
+
 class TopicReference:
-    """The last ``attitude/setpoint`` received; ``fallback`` until the first one."""
+    """The last ``attitude/setpoint`` received; ``fallback`` until the first one.
+
+    The setpoint comes from outside the graph: a non-finite one is refused, a pitch beyond
+    +-90 deg (the documented range of ``pitch_setpoint_deg``) is clamped to it and counted in
+    :attr:`clamped`; yaw is wrapped into (-pi, pi] as every heading.
+    """
 
     def __init__(self, fallback: Reference):
         self.fallback = fallback
         self.last: Reference | None = None
+        self.clamped = 0
 
     def update(self, pitch: float, yaw: float, track_yaw: bool) -> None:
         """Store a setpoint; raises ValueError (and keeps the previous one) if non-finite."""
-        self.last = Reference(_finite('setpoint pitch', pitch), wrap_pi(_finite('setpoint yaw', yaw)),
-                              bool(track_yaw))
+        pitch = _finite('setpoint pitch', pitch)
+        yaw = wrap_pi(_finite('setpoint yaw', yaw))
+        if abs(pitch) > SETPOINT_PITCH_LIMIT:
+            pitch = math.copysign(SETPOINT_PITCH_LIMIT, pitch)
+            self.clamped += 1
+        self.last = Reference(pitch, yaw, bool(track_yaw))
 
     def at(self, t: float) -> Reference:
         return self.last if self.last is not None else self.fallback
