@@ -17,6 +17,8 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-cobs-pip</exec_depend>
+  <exec_depend>airpulse_cpg</exec_depend>
+  <exec_depend>airpulse_estimator</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -18,7 +18,7 @@ from airpulse_bridge.sim.plant import (
     NOMINAL_FREQUENCY_HZ,
     Plant,
     PlantParams,
-    ServoCalibration,
+    ServoPair,
     servo_step,
     star_phase_command,
 )
@@ -153,7 +153,7 @@ def test_servo_first_order_lag_and_rate_limit():
 
 def test_default_servo_calibration_inverts_the_cpg_default_exactly():
     servo = pytest.importorskip('airpulse_cpg.servo')
-    cal = ServoCalibration()
+    cal = ServoPair()
     for i, cpg_cal in enumerate((servo.LEFT_DEFAULT, servo.RIGHT_DEFAULT)):
         for angle in (-0.6, -0.1, 0.0, 0.25, 0.7):
             pulse, _ = cpg_cal.angle_to_pulse(angle)
@@ -161,7 +161,7 @@ def test_default_servo_calibration_inverts_the_cpg_default_exactly():
 
 
 def test_servo_calibration_mirrored_and_inverse():
-    cal = ServoCalibration()
+    cal = ServoPair()
     for i in (0, 1):
         assert cal.pulse_to_angle(cal.angle_to_pulse(0.3, i), i) == pytest.approx(0.3)
     up_left = cal.angle_to_pulse(0.2, 0) - cal.neutral_us[0]

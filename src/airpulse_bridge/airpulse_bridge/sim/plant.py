@@ -12,7 +12,7 @@ Modelling choices and their sources
 
 Servos (Methods "Fabrication": BlueArrow D30T MG HV at 8.2 V)
     Each servo maps its PWM pulse to a target stroke angle through
-    :class:`ServoCalibration` (neutral 1400 / 1600 us, 896 us/rad, mirrored
+    :class:`ServoPair` (neutral 1400 / 1600 us, 896 us/rad, mirrored
     directions left +1 / right -1: the inverse of the CPG's default
     calibration ``airpulse_cpg.servo``, itself from the flight log's
     pwm1/pwm2); a parameter of the node. The horn follows
@@ -141,6 +141,8 @@ from pathlib import Path
 import numpy as np
 
 from airpulse_bridge.sim.tables import AERO_FILE, INERTIA_FILE, AeroProfile, InertiaTable, data_dir
+from airpulse_cpg.servo import LEFT_DEFAULT, RIGHT_DEFAULT, ServoCalibration
+from airpulse_estimator.madgwick import euler_to_quat, quat_to_euler
 
 G0 = 9.81
 RHO_AIR = 1.225
@@ -150,26 +152,41 @@ NOMINAL_FREQUENCY_HZ = 3.25
 NOMINAL_AMPLITUDE_RAD = math.radians(45.0)   # zeta: Phi = 90 deg peak to peak
 
 
-@dataclass
-class ServoCalibration:
-    """Pulse <-> stroke angle of the two servos (index 0 left, 1 right).
-
-    ``pulse = neutral_us + direction * us_per_rad * angle``; mirrored
-    directions (left +1, right -1) so equal angles give mirrored pulses.
-    Defaults are exactly the inverse of the CPG's default calibration
-    (``airpulse_cpg.servo.LEFT_DEFAULT/RIGHT_DEFAULT``, from the legacy log:
-    neutral 1400 / 1600 us, 896 us/rad, directions +1 / -1).
+@dataclass(frozen=True)
+class ServoPair:
+    """Pulse <-> stroke angle of the two servos (index 0 left, 1 right): the CPG's own
+    :class:`airpulse_cpg.servo.ServoCalibration` per servo, so the simulated board inverts
+    exactly what the CPG commands (defaults ``LEFT_DEFAULT``/``RIGHT_DEFAULT``, from the legacy
+    log: neutral 1400 / 1600 us, 896 us/rad, mirrored directions +1 / -1).
+    ``pulse = neutral_us + direction * us_per_rad * angle``.
     """
 
-    neutral_us: tuple[float, float] = (1400.0, 1600.0)
-    us_per_rad: float = 896.0
-    direction: tuple[int, int] = (1, -1)
+    left: ServoCalibration = LEFT_DEFAULT
+    right: ServoCalibration = RIGHT_DEFAULT
+
+    @property
+    def neutral_us(self) -> tuple[float, float]:
+        return (self.left.neutral_us, self.right.neutral_us)
+
+    @property
+    def us_per_rad(self) -> float:
+        """The pulse scale, the same on both servos (the sim board refuses two)."""
+        return self.left.us_per_rad
+
+    @property
+    def direction(self) -> tuple[int, int]:
+        return (self.left.direction, self.right.direction)
+
+    def side(self, index: int) -> ServoCalibration:
+        return self.left if index == 0 else self.right
 
     def pulse_to_angle(self, pulse_us: float, index: int) -> float:
-        return (float(pulse_us) - self.neutral_us[index]) / (self.us_per_rad * self.direction[index])
+        return self.side(index).pulse_to_angle(float(pulse_us))
 
     def angle_to_pulse(self, angle: float, index: int) -> float:
-        return self.neutral_us[index] + self.direction[index] * self.us_per_rad * angle
+        """The exact (unrounded, unlimited) pulse of a stroke angle: a test signal for the plant."""
+        c = self.side(index)
+        return c.neutral_us + c.direction * c.us_per_rad * angle
 
 
 @dataclass
@@ -213,7 +230,7 @@ class PlantParams:
     # the CG"); its lever arm adds w' x r + w x (w x r) to the measured specific force
     imu_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     data_dir: Path | None = None
-    servo_calibration: ServoCalibration = field(default_factory=ServoCalibration)
+    servo_calibration: ServoPair = field(default_factory=ServoPair)
 
 
 class StrokeTracker:
@@ -310,24 +327,6 @@ def servo_step(angle: float, rate: float, target: float, p: PlantParams, dt: flo
 
 def _cross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def quat_to_euler(q) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) Z-Y-X of the body-to-world quaternion (w, x, y, z)."""
-    w, x, y, z = q
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    s = max(-1.0, min(1.0, 2 * (w * y - z * x)))
-    pitch = math.asin(s)
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
-def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
 def _rot(q):
@@ -766,7 +765,7 @@ class Plant:
         imu = tuple(self.pos[k] - (R[k][0] * c[0] + R[k][1] * c[1] + R[k][2] * c[2]) for k in range(3))
         return PlantState(
             t=self.t, position=self.pos, velocity=self.vel, quaternion=self.q, omega=self.omega,
-            euler=quat_to_euler(self.q), wing_angle=(self.phi[0], self.phi[1]),
+            euler=quat_to_euler(*self.q), wing_angle=(self.phi[0], self.phi[1]),
             wing_rate=(self.dphi[0], self.dphi[1]), specific_force=self.specific_force,
             pitch_moment=self.pitch_moment, imu_position=imu)
 

@@ -75,8 +75,9 @@ from rosgraph_msgs.msg import Clock
 
 from airpulse_bridge.link import protocol as proto
 from airpulse_bridge.sim.firmware import FirmwareConfig, SimFirmware
-from airpulse_bridge.sim.plant import PlantParams, ServoCalibration
+from airpulse_bridge.sim.plant import PlantParams, ServoPair
 from airpulse_bridge.sim.tables import TableError
+from airpulse_cpg.servo import LEFT_DEFAULT, RIGHT_DEFAULT, ServoCalibration
 from airpulse_msgs.msg import SimGroundTruth
 from airpulse_ros import SENSOR_QOS, ns_to_stamp, run_node
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
@@ -113,8 +114,8 @@ def _listen_problem(value) -> str | None:
     return None
 
 
-_LEFT = ServoCalibration().neutral_us[0], ServoCalibration().us_per_rad, ServoCalibration().direction[0]
-_RIGHT = ServoCalibration().neutral_us[1], ServoCalibration().us_per_rad, ServoCalibration().direction[1]
+_LEFT = LEFT_DEFAULT.neutral_us, LEFT_DEFAULT.us_per_rad, LEFT_DEFAULT.direction
+_RIGHT = RIGHT_DEFAULT.neutral_us, RIGHT_DEFAULT.us_per_rad, RIGHT_DEFAULT.direction
 
 
 def _servo_params(side: str, neutral: float, us_per_rad: float, direction: int) -> list[Param]:
@@ -346,10 +347,10 @@ class SimBoardNode(Node):
         p = declare_parameters(self, PARAMS)
         self.params = p
         kind, addr = parse_listen(p['listen'])
-        cal = ServoCalibration(
-            neutral_us=(float(p['servo_left.neutral_us']), float(p['servo_right.neutral_us'])),
-            us_per_rad=float(p['servo_left.us_per_rad']),
-            direction=(int(p['servo_left.direction']), int(p['servo_right.direction'])))
+        cal = ServoPair(*(ServoCalibration(neutral_us=float(p[f'servo_{side}.neutral_us']),
+                                           us_per_rad=float(p[f'servo_{side}.us_per_rad']),
+                                           direction=int(p[f'servo_{side}.direction']))
+                          for side in ('left', 'right')))
         if abs(float(p['servo_left.us_per_rad']) - float(p['servo_right.us_per_rad'])) > 1e-9:
             raise ParameterRangeError(self.get_name(), 'servo_right.us_per_rad', p['servo_right.us_per_rad'],
                                       f"equal to servo_left.us_per_rad ({p['servo_left.us_per_rad']})")
