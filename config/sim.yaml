@@ -2,6 +2,8 @@
 # Load with: --ros-args --params-file config/sim.yaml   (airpulse sim does; flight.launch.py board:=sim)
 # Values are the nodes' defaults unless a comment says otherwise; every value is range-checked
 # at start-up (a bad one stops the node naming parameter, value and allowed range).
+# Simulated time (docs/simulation.md, "Time"): sim_board owns the clock (/clock = its physics time)
+# and every other node runs with use_sim_time: true.
 
 sim_board:
   ros__parameters:
@@ -14,18 +16,21 @@ sim_board:
     servo_timeout: 0.1                # firmware servo watchdog [s]
     host_timeout: 0.5
     rc_override: false                # simulate the ELRS pilot override
-    real_time_factor: 1.0
-    publish_clock: false
+    real_time_factor: 1.0             # sim seconds per wall second (airpulse sim --speed; 0 = max)
+    publish_clock: true               # the board clock is the physics time, published as /clock
+    start_paused: true                # wait at 0 s for sim/unpause (the director: once the loop is complete)
+    pause_at_s: 1.0                   # pause again here; the director arms in the pause (deterministic)
     initial_pitch_deg: -34.0          # hand-launched at the first reference of the default profile (Fig. 5F)
     seed: 0
     hold_until_armed: true            # hand launch: held at the initial pose until armed and flapping...
     launch_delay_s: 0.5               # ...for this long, then released
-    lockstep: true                    # armed: one IMU period of physics per SERVO_CMD (a loaded host waits)
-    lockstep_depth: 2                 # IMU samples the host loop may have in flight
-    lockstep_timeout_ms: 80.0         # no answer this long: run one period anyway (a lost message)
+    lockstep: true                    # one IMU period of physics per SERVO_CMD (a loaded host waits)
+    lockstep_depth: 1                 # strict: the SERVO_CMD of sample k lets the physics run to k+1
+    lockstep_timeout_ms: 250.0        # no answer this long (wall): the host is gone, the physics runs free
 
 board_bridge:
   ros__parameters:
+    use_sim_time: true
     cpg_node: star_cpg                # the only publisher of servo/command forwarded to the board
     servo_left:  {min_us: 500.0, max_us: 2500.0}   # = star_cpg's calibrated limits: no pulse outside
     servo_right: {min_us: 500.0, max_us: 2500.0}   #   them leaves the host
@@ -47,13 +52,13 @@ board_bridge:
 
 estimator:
   ros__parameters:
+    use_sim_time: true
     gain: 0.1
     zeta: 0.0
     use_mag: false                    # the paper flew 6-axis indoors
     world_frame: enu
     constant_dt: 0.01                 # = 1 / sim_board imu_rate_hz: the simulated board's IMU samples are
-                                      # exactly one period of physics apart; their stamps also span the
-                                      # time the physics was held (lockstep), which must not be integrated
+                                      # exactly one period of physics (and of stamps) apart
     orientation_stddev: 0.05
     sensor_to_body_rpy_deg: [0.0, 0.0, 0.0]   # the board sends body-frame FLU (docs/protocol.md)
     gyro_saturation_deg_s: 1990.0
@@ -76,6 +81,7 @@ estimator:
 
 attitude_controller:
   ros__parameters:
+    use_sim_time: true
     channel: offset                   # offset | star; the gains default to the paper's for the channel
     pitch_feedback: pitch_slow
     derivative_cutoff_hz: 2.0
@@ -91,8 +97,7 @@ attitude_controller:
     a0: 0.0
     amplitude_deg: 45.0
     frequency: 3.25
-    estimate_timeout: 0.2              # 50 ms on the real board (esp32.yaml); the simulated graph shares
-                                      # a laptop CPU, whose scheduling stalls exceed 50 ms under load
+    estimate_timeout: 0.05            # as on the real board: sim time does not advance while a host stalls
     stamp_future_tolerance: 0.05      # an estimate stamped further ahead of the node clock is rejected [s]
     arm_fresh_estimates: 10           # arming needs this many consecutive fresh estimates from `estimator`
     auto_arm: false
@@ -110,6 +115,7 @@ attitude_controller:
 
 star_cpg:
   ros__parameters:
+    use_sim_time: true
     mode: slaved                      # one servo step per modulation (the board's single loop)
     servo_rate_hz: 100.0
     law: extended
@@ -134,6 +140,7 @@ star_cpg:
 
 recorder:
   ros__parameters:
+    use_sim_time: true
     bag: ''                           # '' -> bags/rosbag2_<UTC date-time>
     include_regex: ''
     exclude_regex: ''
@@ -144,6 +151,7 @@ recorder:
 
 ground_station:
   ros__parameters:
+    use_sim_time: true
     host: 127.0.0.1
     port: 8765
     status_line: true

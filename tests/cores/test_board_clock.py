@@ -135,3 +135,17 @@ def test_mixed_sensors_out_of_order_share_the_clock():
 def test_bad_wrap_bits():
     with pytest.raises(ValueError, match='wrap_bits'):
         BoardClock(wrap_bits=4)
+
+
+def test_sim_board_clock_is_the_identity_unwrapped_and_monotonic_per_stream():
+    from airpulse_bridge.link.board_clock import SimBoardClock
+
+    clock = SimBoardClock()
+    us = np.arange(0, 3 * WRAP // 2, 10_000_000, dtype=np.int64)[:500] + 10_000
+    out = [clock.stamp(int(u) % WRAP, arrival_ns=12345) for u in us]
+    assert out[0] == 10_000_000                      # the board time itself, not the arrival
+    assert out == [int(u) * 1000 for u in us]         # unwrapped across the u32 wrap
+    clock = SimBoardClock()
+    assert clock.stamp(7, stream=0) == 7000
+    assert clock.stamp(5, stream=1) == 5000           # an older sample of another stream: as stamped
+    assert clock.stamp(5, stream=1) == 5001           # a repeated stamp never goes backwards

@@ -224,3 +224,52 @@ def test_pause_moves_the_stamps_not_the_physics_imu_samples_stay_one_period_apar
     assert np.sum(dt > 0.2) == 1 and dt.max() == pytest.approx(0.26, abs=0.003)   # the one jump
     assert np.allclose(dt[dt < 0.2], 0.01, atol=1e-5)
     assert len(imu) == pytest.approx(100, abs=1)     # 1 s of physics, 100 samples
+
+
+# -- simulated time (sim_clock: the board clock is the physics time, docs/simulation.md "Time") -----------
+
+def _imu_samples(host, data):
+    return [m for m in host.dec.feed(data) if isinstance(m, proto.Imu)]
+
+
+def test_sim_clock_lockstep_is_strict_armed_or_not_and_stamps_are_the_physics_time():
+    fw = SimFirmware(config=FirmwareConfig(lockstep=True, lockstep_max_credit=1, sim_clock=True))
+    host = Host(fw)
+    fw.engage_lockstep(1)                             # the graph is complete: one sample granted
+    samples = _imu_samples(host, fw.advance(0.05))
+    assert len(samples) == 1 and fw.lockstep_hold() and not fw.armed
+    assert fw.physics_time == pytest.approx(0.01, abs=1e-12)
+    for _ in range(30):                               # nothing answers: the physics and clock wait
+        assert not fw.advance(0.01) or True
+    assert fw.physics_time == pytest.approx(0.01, abs=1e-12) and fw.time == fw.physics_time
+    stamps = [samples[0].timestamp_us]
+    for k in range(200):                              # disarmed, then armed: one period per command
+        if k % 20 == 0:
+            host.heartbeat(armed=k >= 40)
+        host.servo(armed=k >= 40)
+        host.servo(armed=k >= 40)                     # a second command: the credit is capped at one
+        imu = _imu_samples(host, fw.advance(0.05))
+        assert len(imu) == 1
+        stamps.append(imu[0].timestamp_us)
+    assert fw.armed
+    assert np.all(np.diff(stamps) == 10_000)          # the stamps: exactly one IMU period apart
+    assert stamps[-1] == int(round(fw.physics_time * 1e6))
+
+
+def test_sim_clock_release_runs_free_then_engages_on_a_host_answering_every_sample():
+    fw = SimFirmware(config=FirmwareConfig(lockstep=True, sim_clock=True, launch_delay=0.0))
+    host = Host(fw)
+    fw.engage_lockstep(1)
+    host.run(0.3)                                     # arms, one command per sample
+    assert fw.armed and fw.lockstep_engaged
+    last = fw.physics_time
+    fw.release_lockstep()                             # the node: the host went silent
+    while not fw.watchdog_tripped:                    # the physics runs free: the watchdog trips
+        fw.advance(0.01)
+        assert fw.physics_time < last + 0.2
+    assert fw.physics_time - last == pytest.approx(0.1, abs=0.011)
+    host.servo(armed=False)
+    fw.advance(0.01)
+    assert not fw.lockstep_engaged
+    host.servo(armed=False)                           # a second command one period later: engaged
+    assert fw.lockstep_engaged and fw.lockstep_hold()

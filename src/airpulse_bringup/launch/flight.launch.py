@@ -23,6 +23,9 @@ which ends it like `airpulse` does; if the launch process itself dies (SIGKILL),
 gets SIGHUP from the kernel (the parent-death signal airpulse_ros.run_node sets) and ends too,
 so the CPG stops sending and the board's servo watchdog parks the wings.
 
+board:=sim runs the graph on the simulated board's /clock (use_sim_time, config/sim.yaml);
+board:=esp32 on the wall clock.
+
 Thin on purpose: the nodes, their parameters (config/sim.yaml, config/esp32.yaml)
 and the same graph started by `airpulse sim` are what the tests exercise.
 """
@@ -56,7 +59,10 @@ def _graph(context, *args, **kwargs):
 
     nodes = []
     if board == 'sim':
-        nodes.append(Node(package='airpulse_bridge', executable='sim_board', parameters=[params]))
+        # sim time (config/sim.yaml: every node use_sim_time, the board publishes /clock); no flight
+        # director here to unpause the board, so it starts at once and does not pause for arming
+        nodes.append(Node(package='airpulse_bridge', executable='sim_board',
+                          parameters=[params, {'start_paused': False, 'pause_at_s': -1.0}]))
     nodes += [
         Node(package='airpulse_bridge', executable='board_bridge', parameters=[params, {'port': port}]),
         Node(package='airpulse_estimator', executable='estimator', parameters=[params]),

@@ -233,7 +233,8 @@ class StarCpgNode(Node):
             self.get_logger().warning(f'control/modulation skipped ({self.bad_messages} so far): {problem}',
                                       throttle_duration_sec=1.0)
             return
-        now = self._now_ns()
+        # never before the sample it reflects (under use_sim_time the /clock may trail the stream)
+        now = max(self._now_ns(), stamp_to_ns(msg.source_stamp))
         self.modulations_received += 1
         self._last_rx_ns = now
         self._modulation = msg
@@ -295,7 +296,9 @@ class StarCpgNode(Node):
                 self._apply_nominal()
         if self.mode == 'timer':
             self._step(now, self._measured_dt(now))
-        elif self._last_step_ns is None or now - self._last_step_ns > 2.5 * self._h * 1e9:
+        elif self._last_step_ns is None:
+            self._last_step_ns = now    # the stream may be starting: 2.5 periods' grace first
+        elif now - self._last_step_ns > 2.5 * self._h * 1e9:
             # no modulation for 2.5 periods (stale, slow or disarmed): keep the rhythm (or the parked
             # wings) going
             self._step(now, self._measured_dt(now))
@@ -329,7 +332,6 @@ class StarCpgNode(Node):
         cmd.angle[0], cmd.angle[1] = angles
         cmd.pulse_us[0], cmd.pulse_us[1] = pulses
         cmd.armed = self.armed
-        self.servo_pub.publish(cmd)
 
         left, right = self.cpg.left.state, self.cpg.right.state
         s = self._state
@@ -344,7 +346,10 @@ class StarCpgNode(Node):
         s.a_clamped = self.cpg.a_clamped
         s.modulation_stale = self.stale
         s.armed = self.armed
+        # the state first: it is the estimator's phase source for the next IMU sample, which the
+        # board (in lockstep) only samples after this command (a deterministic order, sim time)
         self.state_pub.publish(s)
+        self.servo_pub.publish(cmd)
 
     @property
     def last_source_stamp_ns(self) -> int:

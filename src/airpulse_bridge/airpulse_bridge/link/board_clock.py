@@ -213,3 +213,46 @@ class BoardClock:
             out = last + 1
         self._last_out[stream] = out
         return out
+
+
+class SimBoardClock:
+    """The board clock IS the host clock: a simulated board under ``use_sim_time``.
+
+    ``sim_board`` with ``publish_clock`` stamps its samples with the physics time
+    since boot and publishes that same time as ``/clock`` (docs/simulation.md,
+    "Time"), so the mapping is the identity: ``stamp = board time`` [ns], the u32
+    microsecond counter unwrapped (absolute, from the first sample). Same
+    interface as :class:`BoardClock`; no fit, no slew, no dependence on when a
+    sample arrived, so the stamps are exactly the board's sample times.
+    """
+
+    offset_ns = 0.0
+    drift = 0.0
+    synced = True
+
+    def __init__(self, wrap_bits: int = 32) -> None:
+        self._modulo = 1 << wrap_bits
+        self.resets = 0
+        self.samples = 0
+        self._last_out: dict[int, int] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        """A new board (or a reboot): the counter starts again; output stays monotonic per stream."""
+        self._wraps = 0
+        self._last_raw: int | None = None
+
+    def stamp(self, board_us: int, arrival_ns: int = 0, stream: int = 0) -> int:
+        raw = int(board_us) % self._modulo
+        self.samples += 1
+        last = self._last_raw
+        if last is not None and raw < last and last - raw > self._modulo // 2:
+            self._wraps += 1                    # the counter wrapped (every 71.6 min)
+        if last is None or raw > last or last - raw > self._modulo // 2:
+            self._last_raw = raw
+        out = (self._wraps * self._modulo + raw) * 1000
+        prev = self._last_out.get(stream)
+        if prev is not None and out <= prev:
+            out = prev + 1                      # never backwards within a stream
+        self._last_out[stream] = out
+        return out

@@ -13,7 +13,10 @@ the port); sensor messages are published from there at once.
 Topics
 - out ``imu/data_raw`` (sensor_msgs/Imu, SENSOR_QOS): accel [m/s^2], gyro
   [rad/s], body FLU; ``orientation_covariance[0] = -1`` (no orientation).
-  ``header.stamp``: the board sample time mapped onto the node clock.
+  ``header.stamp``: the board sample time mapped onto the node clock
+  (:class:`~airpulse_bridge.link.board_clock.BoardClock`); with ``use_sim_time``
+  (a simulated board publishing ``/clock``) the board time is the sim time
+  itself (:class:`~airpulse_bridge.link.board_clock.SimBoardClock`).
 - out ``imu/mag`` (sensor_msgs/MagneticField, SENSOR_QOS) [T].
 - out ``baro/pressure`` (sensor_msgs/FluidPressure, SENSOR_QOS) [Pa].
 - out ``board/power`` (airpulse_msgs/PowerStatus, STATE_QOS).
@@ -44,7 +47,12 @@ frames with NaN/inf, values beyond the sensor ranges of docs/protocol.md
 ``connection_timeout``. ``imu_missing`` = connected, but no valid IMU frame for
 ``imu_timeout`` (counted from the later of the connection and the last IMU
 frame): the flight director refuses to arm on it. When the port vanishes the
-link keeps retrying every ``retry_period`` and reconnects when it returns.
+link keeps retrying every ``retry_period`` and reconnects when it returns;
+``board/link`` reports the closed port at once. Timeouts are judged on the node clock under
+``use_sim_time`` (the simulated board's time: a board waiting in lockstep is
+not a lost board), else on the monotonic clock. A change of the arm request
+sends a host HEARTBEAT at once, ahead of its SERVO_CMD, so the board arms on
+that command, not up to ``heartbeat_period`` later.
 
 Latency instrumentation: the monotonic arrival time of each IMU frame is kept
 under the stamp published for it; a ServoCommand whose ``source_stamp`` equals
@@ -68,7 +76,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 
 from airpulse_bridge.link import protocol as proto
-from airpulse_bridge.link.board_clock import BoardClock
+from airpulse_bridge.link.board_clock import BoardClock, SimBoardClock
 from airpulse_bridge.link.board_text import TextThrottle, sanitize
 from airpulse_bridge.link.transport import DEFAULT_BAUDRATE, Link, parse_port_url
 from airpulse_msgs.msg import LinkStatus, PowerStatus, RcStatus, ServoCommand
@@ -154,7 +162,8 @@ class BoardBridge(Node):
         self._closed = False    # no more publishing (context shut down or close() called)
         self._finished = False  # close() done
         self._lock = threading.Lock()
-        self._start_mono = time.monotonic_ns()
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._start_mono = self._now_ns()
 
         # board state (written by the link thread, read by timers)
         self._hb_mono: int | None = None
@@ -168,7 +177,7 @@ class BoardBridge(Node):
         self._port_open = False
         self._arm_request = False
         self._last_servo_mono: int | None = None
-        self.clock_map = BoardClock()
+        self.clock_map = SimBoardClock() if self._sim_time else BoardClock()
         self._imu_msg: Imu | None = None
         self._imu_msg_params: tuple = ()
         self.invalid_logged = 0
@@ -218,6 +227,10 @@ class BoardBridge(Node):
                                f'(heartbeat {self.p["heartbeat_period"]} s, '
                                f'timeout {self.p["connection_timeout"]} s)')
 
+    def _now_ns(self) -> int:
+        """The clock of this node's timeouts: sim time under use_sim_time, else monotonic."""
+        return self.get_clock().now().nanoseconds if self._sim_time else time.monotonic_ns()
+
     # ------------------------------------------------------------------ parameters / timers
     def _make_timers(self) -> None:
         for name in ('_hb_timer', '_watch_timer', '_diag_timer'):
@@ -256,6 +269,11 @@ class BoardBridge(Node):
         if not self._closed:
             self.get_logger().warning(f'port {self.p["port"]} closed: {reason}; retrying every '
                                       f'{self.p["retry_period"]} s')
+            if self._connected:
+                # at once: a simulated board that died stops the sim clock, and with it the timers
+                self._connected = False
+                self.get_logger().warning('board lost: port closed')
+                self._publish_status()
 
     def _reader_realtime(self) -> None:
         rt = self.realtime
@@ -282,7 +300,7 @@ class BoardBridge(Node):
             if t is proto.Imu:
                 self._publish_imu(m, arrival, arrival_mono)
             elif t is proto.Heartbeat:
-                self._on_board_heartbeat(m, arrival_mono)
+                self._on_board_heartbeat(m, self._now_ns())
             elif t is proto.Mag:
                 self._publish_mag(m, arrival)
             elif t is proto.Baro:
@@ -320,7 +338,7 @@ class BoardBridge(Node):
         la.x, la.y, la.z = m.accel
         av.x, av.y, av.z = m.gyro
         with self._lock:
-            self._imu_mono = arrival_mono
+            self._imu_mono = self._now_ns() if self._sim_time else arrival_mono
             arr = self._imu_arrivals
             arr[stamp] = arrival_mono
             if len(arr) > IMU_ARRIVALS_KEPT:
@@ -428,10 +446,13 @@ class BoardBridge(Node):
         except (TypeError, ValueError) as exc:
             self.get_logger().error(f'servo/command refused: {exc}')
             return
-        now = time.monotonic_ns()
+        now = self._now_ns()
         with self._lock:
+            changed = self._arm_request != bool(msg.armed)
             self._arm_request = bool(msg.armed)
             self._last_servo_mono = now
+        if changed:
+            self._send_heartbeat()
         try:
             cmd = proto.ServoCmd(sequence=int(msg.sequence) & 0xFFFFFFFF, armed=bool(msg.armed),
                                  pulse_us=pulses)
@@ -464,7 +485,7 @@ class BoardBridge(Node):
                 self._latency_file.write(f'{key},{arrival},{sent}\n')
 
     def _send_heartbeat(self) -> None:
-        now = time.monotonic_ns()
+        now = self._now_ns()
         timeout_ns = self.p['connection_timeout'] * 1e9
         with self._lock:
             arm = (self._arm_request and self._last_servo_mono is not None
@@ -476,12 +497,12 @@ class BoardBridge(Node):
     def heartbeat_age(self) -> float:
         """Seconds since the last board heartbeat; inf if none."""
         hb = self._hb_mono
-        return math.inf if hb is None else (time.monotonic_ns() - hb) / 1e9
+        return math.inf if hb is None else (self._now_ns() - hb) / 1e9
 
     def imu_age(self) -> float:
         """Seconds since the last valid IMU frame on this opening of the port; inf if none."""
         t = self._imu_mono
-        return math.inf if t is None else (time.monotonic_ns() - t) / 1e9
+        return math.inf if t is None else (self._now_ns() - t) / 1e9
 
     def _imu_silent_for(self, now_ns: int) -> float:
         """Seconds without a valid IMU frame while connected (from the later of connection and last frame)."""
@@ -493,7 +514,7 @@ class BoardBridge(Node):
         connected = self._port_open and age <= self.p['connection_timeout']
         changed = connected != self._connected
         self._connected = connected
-        now_ns = time.monotonic_ns()
+        now_ns = self._now_ns()
         if changed:
             if connected:
                 self._connected_mono = now_ns

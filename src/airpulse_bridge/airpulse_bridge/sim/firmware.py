@@ -38,6 +38,15 @@ This module adds only what a real board has not:
   ``constant_dt`` = the IMU period integrates them exactly), while their
   timestamps stay on the wall clock that the host's board-clock filter and
   freshness checks expect.
+- simulated time (``sim_clock``, a ``use_sim_time`` graph; docs/simulation.md,
+  "Time"): the board clock IS the physics time (never paused; ``timestamp_us``
+  = physics time since boot, which the node publishes as ``/clock``), and the
+  lockstep holds armed or not once engaged (:meth:`SimFirmware.engage_lockstep`,
+  or two SERVO_CMDs at most 1.5 IMU periods of physics apart: a host answering
+  every sample): strictly one IMU period of physics per SERVO_CMD, the host
+  answering the previous sample (depth ``lockstep_max_credit``, 1 in
+  config/sim.yaml). :meth:`SimFirmware.release_lockstep` (a host gone silent)
+  lets the physics run free again.
 """
 
 from __future__ import annotations
@@ -75,6 +84,7 @@ class FirmwareConfig:
     launch_delay: float = 0.5
     lockstep: bool = False
     lockstep_max_credit: int = 1
+    sim_clock: bool = False
 
     def __post_init__(self):
         if not (100.0 <= self.imu_rate_hz <= 1000.0):
@@ -132,6 +142,8 @@ class SimFirmware:
         self.released_at: float | None = None
         self._armed_since: float | None = None
         self._credit = 0.0              # lockstep: physics time granted by SERVO_CMDs [s]
+        self.lockstep_engaged = False   # sim_clock: the host answers every sample (lockstep on)
+        self._prev_cmd_at: float | None = None
         self.parked_at: float | None = self.physics_time
         self.log: list[tuple[int, str]] = []     # (level, text) of every TEXT sent, for the node's log
         self._events: list[str] = []
@@ -185,7 +197,7 @@ class SimFirmware:
         """The core's pulses onto the plant's servos, and the sim-only bookkeeping of its state."""
         now = self.physics_time
         armed = self.core.armed
-        if not armed:
+        if not armed and not self.config.sim_clock:
             self._credit = 0.0
         if armed and self._armed_since is None:
             self._armed_since = now
@@ -201,8 +213,14 @@ class SimFirmware:
     def _on_servo_cmd(self) -> None:
         """After the core applied a SERVO_CMD: the lockstep credit (sim only)."""
         self._sync()
-        if self.armed and self.config.lockstep:
-            period = 1.0 / self.config.imu_rate_hz
+        period = 1.0 / self.config.imu_rate_hz
+        if self.config.sim_clock and self.config.lockstep and not self.lockstep_engaged:
+            # a host answering every sample (commands one period of physics apart) engages it
+            now = self.physics_time
+            prev, self._prev_cmd_at = self._prev_cmd_at, now
+            if prev is not None and now - prev <= 1.5 * period + 1e-9:
+                self.lockstep_engaged = True
+        elif self._lockstep_on():
             self._credit = min(self.config.lockstep_max_credit * period, self._credit + period)
 
     # -- clock -----------------------------------------------------------------
@@ -241,11 +259,28 @@ class SimFirmware:
         meets the plant as the board's single loop does, however late a loaded
         host answers.
         """
-        return self.config.lockstep and self.armed and self._credit < self.plant.p.dt - 1e-12
+        return self._lockstep_on() and self._credit < self.plant.p.dt - 1e-12
+
+    def _lockstep_on(self) -> bool:
+        c = self.config
+        return c.lockstep and (self.lockstep_engaged if c.sim_clock else self.armed)
+
     def grant(self) -> None:
         """Lockstep: let the physics run one IMU period without a SERVO_CMD (a lost message)."""
-        if self.config.lockstep and self.armed:
+        if self._lockstep_on():
             self._credit += 1.0 / self.config.imu_rate_hz
+
+    def engage_lockstep(self, credit_periods: int = 1) -> None:
+        """``sim_clock``: lockstep from now on, ``credit_periods`` IMU periods granted (a start)."""
+        if self.config.lockstep and self.config.sim_clock:
+            self.lockstep_engaged = True
+            self._credit = credit_periods / self.config.imu_rate_hz
+
+    def release_lockstep(self) -> None:
+        """``sim_clock``: the host went silent; the physics runs free until it answers again."""
+        self.lockstep_engaged = False
+        self._credit = 0.0
+        self._prev_cmd_at = None
 
     def drain(self) -> bytes:
         """Frames produced outside :meth:`advance` (e.g. a watchdog trip during a hold)."""
@@ -291,13 +326,11 @@ class SimFirmware:
         core = self.core
         dt = plant.p.dt
         n = max(0, int(round(duration / dt)))
-        c = self.config
-        lockstep = c.lockstep
         for _ in range(n):
             now = self.physics_time         # the firmware's timers run on the physics time
             core.tick(_us(now))
             self._sync()
-            if lockstep and self.armed:
+            if self._lockstep_on():
                 if self._credit < dt - 1e-12:
                     break               # wait for the host's next SERVO_CMD
                 self._credit -= dt

@@ -38,10 +38,24 @@ Time
   gives a free-running real-time board.
 - Hand launch (``hold_until_armed``): held at the initial pose until armed
   and flapping for ``launch_delay_s``.
-- ``publish_clock`` true: publishes ``/clock`` (rosgraph_msgs/Clock) with
-  the simulated time (starting at ``clock_start_s``) every chunk, so a graph
-  with ``use_sim_time`` runs on the board's time; ``sim/ground_truth`` is
-  then stamped with that time, else with the node clock.
+- ``publish_clock`` true (config/sim.yaml): the simulator owns the clock, as
+  Gazebo and PX4 SITL lockstep do (docs/simulation.md, "Time"). The board
+  clock is the physics time (``timestamp_us`` = physics time since boot, never
+  paused or stretched), published as ``/clock`` (rosgraph_msgs/Clock) once per
+  IMU period, before that period's frames go out, so every node of the graph
+  runs with ``use_sim_time`` on it; ``sim/ground_truth`` is stamped with it.
+  The physics advances in IMU periods; ``lockstep`` is strict whether armed or
+  not: one IMU period per SERVO_CMD answering the previous sample (depth
+  ``lockstep_depth`` = 1). A host that stays silent for ``lockstep_timeout_ms``
+  of wall time (dead or not started) releases the lockstep: the physics then
+  runs free (at ``real_time_factor``, real time for ``max``) so the servo
+  watchdog still trips 100 ms of physics after the last SERVO_CMD, until the
+  host answers every sample again. ``real_time_factor`` paces the simulated
+  time (0: as fast as the graph answers). ``start_paused``: the physics waits
+  at time 0 for the ``sim/unpause`` service (std_srvs/Trigger; refused while
+  no host is connected), so the graph is complete before the first sample;
+  ``pause_at_s`` pauses it again at that physics time (the flight director
+  arms during that pause: a deterministic arming sample).
 
 Topics
 - out ``sim/ground_truth`` (airpulse_msgs/SimGroundTruth, SENSOR_QOS) at
@@ -72,6 +86,7 @@ from urllib.parse import urlparse
 
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+from std_srvs.srv import Trigger
 
 from airpulse_bridge.link import protocol as proto
 from airpulse_bridge.sim.firmware import FirmwareConfig, SimFirmware
@@ -147,12 +162,14 @@ PARAMS = [
     Param('host_timeout', 0.5, 'servo watchdog: armed, no host HEARTBEAT for this long -> wings neutral [s]',
           low=0.1, high=5.0, read_only=True),
     Param('rc_override', False, 'simulate the ELRS pilot taking over (SERVO_CMD ignored); settable live'),
-    Param('real_time_factor', 1.0, 'simulated seconds per wall-clock second', low=0.1, high=50.0,
+    Param('real_time_factor', 1.0, 'simulated seconds per wall-clock second (publish_clock: 0 = as fast '
+          'as the graph answers)', low=0.0, high=1000.0, read_only=True),
+    Param('publish_clock', False, 'the board clock is the physics time, published as /clock (for '
+          'use_sim_time graphs); strict lockstep armed or not', read_only=True),
+    Param('start_paused', False, 'publish_clock: the physics waits at time 0 for the sim/unpause service',
           read_only=True),
-    Param('publish_clock', False, 'publish /clock with the simulated time (for use_sim_time graphs)',
-          read_only=True),
-    Param('clock_start_s', 0.0, 'publish_clock: simulated time at boot [s]', low=0.0, high=4.0e9,
-          read_only=True),
+    Param('pause_at_s', -1.0, 'publish_clock: pause the physics at this time [s] until sim/unpause '
+          '(negative: never)', low=-1.0, high=1.0e6),
     Param('chunk_ms', 2.0, 'simulation chunk between link I/O [simulated ms]', low=1.0, high=20.0,
           read_only=True),
     Param('ground_truth_rate_hz', 100.0, 'sim/ground_truth rate [Hz]', low=1.0, high=1000.0, read_only=True),
@@ -351,6 +368,9 @@ class SimBoardNode(Node):
                                            us_per_rad=float(p[f'servo_{side}.us_per_rad']),
                                            direction=int(p[f'servo_{side}.direction']))
                           for side in ('left', 'right')))
+        if float(p['real_time_factor']) < 0.1 and not p['publish_clock']:
+            raise ParameterRangeError(self.get_name(), 'real_time_factor', p['real_time_factor'],
+                                      '[0.1, 1000] (0, as fast as possible, needs publish_clock)')
         if abs(float(p['servo_left.us_per_rad']) - float(p['servo_right.us_per_rad'])) > 1e-9:
             raise ParameterRangeError(self.get_name(), 'servo_right.us_per_rad', p['servo_right.us_per_rad'],
                                       f"equal to servo_left.us_per_rad ({p['servo_left.us_per_rad']})")
@@ -360,7 +380,8 @@ class SimBoardNode(Node):
             heartbeat_rate_hz=p['heartbeat_rate_hz'], servo_timeout=p['servo_timeout'],
             host_timeout=p['host_timeout'], rc_override=bool(p['rc_override']), seed=int(p['seed']),
             hold_until_armed=bool(p['hold_until_armed']), launch_delay=float(p['launch_delay_s']),
-            lockstep=bool(p['lockstep']), lockstep_max_credit=int(p['lockstep_depth']))
+            lockstep=bool(p['lockstep']), lockstep_max_credit=int(p['lockstep_depth']),
+            sim_clock=bool(p['publish_clock']))
         plant_params = PlantParams(dt=float(p['plant_dt']), servo_calibration=cal)
         self.fw = SimFirmware(config=config, plant_params=plant_params)
         self.fw.plant.reset(pitch=p['initial_pitch_deg'] * DEG, yaw=p['initial_yaw_deg'] * DEG,
@@ -370,7 +391,11 @@ class SimBoardNode(Node):
         if self.fw.held:
             self.fw.plant.hold()
         self._rc_override = bool(p['rc_override'])
+        self._pause_at = float(p['pause_at_s'])
         self._lock = threading.Lock()
+        self.paused = bool(p['start_paused']) and bool(p['publish_clock'])
+        self._unpause = threading.Event()
+        self.lockstep_releases = 0      # sim clock: host silences that let the physics run free
 
         if kind == 'tcp':
             try:
@@ -383,11 +408,14 @@ class SimBoardNode(Node):
 
         self.pub_truth = self.create_publisher(SimGroundTruth, 'sim/ground_truth', SENSOR_QOS)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if p['publish_clock'] else None
+        if self.pub_clock is not None:
+            self.create_service(Trigger, 'sim/unpause', self._on_unpause)
         self.add_post_set_parameters_callback(self._on_params)
         self.get_logger().info(
             f'simulated board serving {self.link.description} (protocol v1), IMU {p["imu_rate_hz"]:g} Hz, '
             f'real-time factor {p["real_time_factor"]:g}, plant step {self.fw.plant.p.dt * 1e3:g} ms'
-            + (', publishing /clock' if self.pub_clock else ''))
+            + (', publishing /clock' if self.pub_clock else '')
+            + (', paused until sim/unpause' if self.paused else ''))
         if kind == 'pty':
             self.get_logger().info(f'pty slave device: {self.link.path}')
         self.stats_held = 0.0       # board-clock seconds the physics waited for the host (lockstep)
@@ -405,10 +433,26 @@ class SimBoardNode(Node):
             if prm.name == 'rc_override':
                 with self._lock:
                     self._rc_override = bool(prm.value)
+            elif prm.name == 'pause_at_s':
+                with self._lock:
+                    self._pause_at = float(prm.value)
+
+    def _on_unpause(self, request, response):
+        if getattr(self.link, 'client', True) is None:
+            response.success, response.message = False, 'no host connected'
+            return response
+        with self._lock:
+            was = self.paused
+            self._unpause.set()
+        response.success = True
+        response.message = f'running from {self.fw.physics_time:.3f} s' if was else 'running'
+        return response
 
     # -- simulation thread -------------------------------------------------------
 
     def _run(self) -> None:
+        if self.pub_clock is not None:
+            return self._run_sim_clock()
         p = self.params
         fw = self.fw
         chunk = float(p['chunk_ms']) * 1e-3
@@ -416,7 +460,6 @@ class SimBoardNode(Node):
         stall = float(p['stall_threshold_ms']) * 1e-3
         gt_period = 1.0 / float(p['ground_truth_rate_hz'])
         next_gt = 0.0
-        clock0 = float(p['clock_start_s'])
         wall0 = time.monotonic()
         sim0 = fw.time
         next_report = wall0 + 5.0
@@ -469,14 +512,10 @@ class SimBoardNode(Node):
                 self.link.send(out)
                 if fw.log:
                     self._log_firmware()
-                now = fw.time
-                if self.pub_clock is not None:
-                    ns = int(round((clock0 + now) * 1e9))
-                    self.pub_clock.publish(Clock(clock=ns_to_stamp(ns)))
                 pt = fw.physics_time
                 if pt >= next_gt - 1e-9:
                     next_gt = pt + gt_period if pt - next_gt > gt_period else next_gt + gt_period
-                    self._publish_truth(now, clock0)
+                    self._publish_truth()
                 # pacing: the board clock runs at rtf x wall time
                 lag = (fw.time - sim0) / rtf - (time.monotonic() - wall0)
                 if lag > 0:
@@ -484,6 +523,100 @@ class SimBoardNode(Node):
         except Exception as exc:  # report, never hang silently
             self.get_logger().error(f'simulation thread stopped: {exc!r}')
             raise
+
+    def _run_sim_clock(self) -> None:
+        """The simulator owns the clock: physics in IMU periods, /clock, strict lockstep (module doc)."""
+        p = self.params
+        fw = self.fw
+        period = 1.0 / float(p['imu_rate_hz'])
+        rtf = float(p['real_time_factor'])
+        free_rtf = rtf if rtf > 0.0 else 1.0     # a silent host: no point racing ahead of it
+        gt_period = 1.0 / float(p['ground_truth_rate_hz'])
+        lockstep_timeout = float(p['lockstep_timeout_ms']) * 1e-3
+        next_gt = 0.0
+        wall0, sim0 = time.monotonic(), fw.physics_time
+        next_report = wall0 + 5.0
+        hold_since = None
+        last_clock_wall = 0.0
+        self._publish_clock()
+        try:
+            while not self._stop.is_set():
+                data = self.link.poll()
+                if data:
+                    fw.receive(data)
+                with self._lock:
+                    rc, pause_at = self._rc_override, self._pause_at
+                    unpause = self._unpause.is_set()
+                    self._unpause.clear()
+                if rc != fw.rc_override:
+                    fw.set_rc_override(rc)
+                if fw.log:
+                    self._log_firmware()
+                wall = time.monotonic()
+                if unpause and self.paused:
+                    self.paused = False
+                    if pause_at >= 0.0 and fw.physics_time >= pause_at - 1e-9:
+                        with self._lock:
+                            self._pause_at = pause_at = -1.0
+                    if not fw.lockstep_engaged:
+                        fw.engage_lockstep(1)   # the graph is complete: lockstep from this sample on
+                    hold_since = None
+                    wall0, sim0 = wall, fw.physics_time
+                    self.get_logger().info(f'running from {fw.physics_time:.3f} s')
+                if not self.paused and 0.0 <= pause_at <= fw.physics_time + 1e-9:
+                    self.paused = True
+                    self.get_logger().info(f'paused at {fw.physics_time:.3f} s until sim/unpause')
+                if self.paused:
+                    self.link.send(fw.drain())
+                    if wall - last_clock_wall > 0.1:    # late joiners learn the time
+                        last_clock_wall = wall
+                        self._publish_clock()
+                    self.link.wait_readable(0.01)
+                    continue
+                if wall >= next_report:
+                    next_report = wall + 5.0
+                    self.get_logger().info(
+                        f'sim time {fw.physics_time:.1f} s, lockstep {"on" if fw.lockstep_engaged else "off"}'
+                        f', released {self.lockstep_releases} times')
+                if fw.lockstep_hold():
+                    if hold_since is None:
+                        hold_since = wall
+                    elif wall - hold_since > lockstep_timeout:
+                        fw.release_lockstep()
+                        self.lockstep_releases += 1
+                        self.get_logger().warning(
+                            f'lockstep released at {fw.physics_time:.3f} s: no SERVO_CMD for '
+                            f'{lockstep_timeout * 1e3:g} ms (wall); the physics runs free until the host '
+                            'answers every sample again')
+                        wall0, sim0 = wall, fw.physics_time
+                    self.link.send(fw.drain())
+                    if fw.lockstep_hold():
+                        self.link.wait_readable(0.002)
+                        continue
+                hold_since = None
+                # one IMU period (the lockstep stops it at the credit), then /clock before the frames
+                out = fw.advance(period)
+                self._publish_clock()
+                self.link.send(out)
+                if fw.log:
+                    self._log_firmware()
+                pt = fw.physics_time
+                if pt >= next_gt - 1e-9:
+                    next_gt = pt + gt_period if pt - next_gt > gt_period else next_gt + gt_period
+                    self._publish_truth()
+                pace = rtf if fw.lockstep_engaged else free_rtf
+                if pace > 0.0:
+                    lag = (fw.physics_time - sim0) / pace - (time.monotonic() - wall0)
+                    if lag > 0:
+                        self._stop.wait(lag)
+                    elif lag < -0.05:      # the graph was slower: no racing to catch up
+                        wall0, sim0 = time.monotonic(), fw.physics_time
+        except Exception as exc:  # report, never hang silently
+            self.get_logger().error(f'simulation thread stopped: {exc!r}')
+            raise
+
+    def _publish_clock(self) -> None:
+        self.pub_clock.publish(Clock(clock=ns_to_stamp(int(round(self.fw.physics_time * 1e9)))))
 
     def _log_firmware(self) -> None:
         """The board's TEXT lines also in this node's log (the host may be gone: a watchdog trip)."""
@@ -496,11 +629,11 @@ class SimBoardNode(Node):
                 log.info(f'firmware: {text}')
         self.fw.log.clear()
 
-    def _publish_truth(self, now: float, clock0: float) -> None:
+    def _publish_truth(self) -> None:
         s = self.fw.plant.state()
         m = SimGroundTruth()
         if self.pub_clock is not None:
-            m.header.stamp = ns_to_stamp(int(round((clock0 + now) * 1e9)))
+            m.header.stamp = ns_to_stamp(int(round(self.fw.physics_time * 1e9)))
         else:
             m.header.stamp = self.get_clock().now().to_msg()
         m.header.frame_id = 'world'
@@ -522,6 +655,9 @@ class SimBoardNode(Node):
         if stop is not None:
             stop.set()
             self._thread.join(timeout=2.0)
+            if self.pub_clock is not None:
+                self.get_logger().info(f'sim time {self.fw.physics_time:.3f} s; lockstep released '
+                                       f'{self.lockstep_releases} times')
         link = getattr(self, 'link', None)
         if link is not None:
             link.close()

@@ -16,6 +16,16 @@ Safety: if a node dies mid-flight the flight is stopped (the controller is
 disarmed if it is alive, the remaining nodes are stopped so the board's servo
 watchdog parks the wings), the user is told which node died, and the bag is
 kept. Ctrl-C stops every node and finalises the bag; nothing is left running.
+
+Simulated time (docs/simulation.md, "Time"): a simulated graph runs on the
+``/clock`` of ``sim_board`` (every node and this director with
+``use_sim_time``). The board starts paused; once every subscription of the
+control loop (and the recorder's) is matched, the director unpauses it; the
+board pauses again at ``pause_at_s`` (1 s), the director arms during that
+pause (so the first armed sample is always the same one), unpauses, flies
+``--duration`` seconds of sim time at ``--speed`` (``max``: as fast as the
+graph answers) and prints the achieved speed. The real board stays on the
+wall clock.
 """
 
 from __future__ import annotations
@@ -45,6 +55,7 @@ from airpulse_bringup.flight.graph import (
 )
 
 ARM_SERVICE = 'arm'
+UNPAUSE_SERVICE = 'sim/unpause'
 EXIT_NODE_DIED = 3
 EXIT_LINK_LOST = 4
 EXIT_NO_BOARD = 5
@@ -63,10 +74,12 @@ class FlightError(RuntimeError):
 
 def _director_class():
     """The flight director node (imports rclpy lazily: ``airpulse --help`` stays fast)."""
+    from rcl_interfaces.srv import GetParameters
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
+    from rclpy.parameter import Parameter
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from std_srvs.srv import SetBool
+    from std_srvs.srv import SetBool, Trigger
 
     from airpulse_msgs.msg import ControllerStatus, LinkStatus, Modulation, PowerStatus
     from airpulse_ros import STATE_QOS
@@ -107,8 +120,10 @@ def _director_class():
     class FlightDirector(Node):
         """Watches the graph during a flight and arms/disarms the controller."""
 
-        def __init__(self, **kwargs):
-            super().__init__('flight_director', **kwargs)
+        def __init__(self, sim_time: bool = False, **kwargs):
+            super().__init__('flight_director', parameter_overrides=[
+                Parameter('use_sim_time', Parameter.Type.BOOL, bool(sim_time))], **kwargs)
+            self.sim_time = bool(sim_time)
             self.link: LinkStatus | None = None
             self.power: PowerStatus | None = None
             self.link_was_up = False
@@ -120,6 +135,39 @@ def _director_class():
             create_identified_subscription(self, LinkStatus, 'board/link', self._on_link, STATE_QOS)
             self.create_subscription(PowerStatus, 'board/power', self._on_power, 10)
             self.arm_client = self.create_client(SetBool, ARM_SERVICE)
+            self.unpause_client = self.create_client(Trigger, UNPAUSE_SERVICE)
+            self.board_params_client = self.create_client(GetParameters, '/sim_board/get_parameters')
+
+        def now(self) -> float:
+            """This node's clock [s]: the sim time under use_sim_time."""
+            return self.get_clock().now().nanoseconds * 1e-9
+
+        def _call(self, client, request, timeout: float):
+            if not client.wait_for_service(timeout_sec=timeout):
+                return None
+            done = threading.Event()
+            future = client.call_async(request)
+            future.add_done_callback(lambda _: done.set())
+            return future.result() if done.wait(timeout) else None
+
+        def unpause(self, timeout: float = 5.0) -> tuple[bool, str]:
+            result = self._call(self.unpause_client, Trigger.Request(), timeout)
+            if result is None:
+                return False, f'service {self.unpause_client.srv_name} not available'
+            return bool(result.success), result.message
+
+        def board_pause_at(self, timeout: float = 5.0) -> float:
+            """``sim_board``'s ``pause_at_s`` (negative: it does not pause)."""
+            result = self._call(self.board_params_client, GetParameters.Request(names=['pause_at_s']),
+                                timeout)
+            if result is None or not result.values:
+                return -1.0
+            return float(result.values[0].double_value)
+
+        def subscriber_shortfall(self, needed: dict[str, int]) -> list[str]:
+            """Topics with fewer subscriptions than ``needed`` (the loop is not complete yet)."""
+            return [f'{topic} ({self.count_subscribers(topic)}/{n})' for topic, n in needed.items()
+                    if self.count_subscribers(topic) < n]
 
         @property
         def status(self) -> ControllerStatus | None:
@@ -198,7 +246,7 @@ def _director_class():
     return FlightDirector
 
 
-def _spin_director(context):
+def _spin_director(context, sim_time: bool = False):
     """Create the director in ``context`` and spin it on a background thread with the nodes' own
     loop (:func:`airpulse_ros.runner.spin`); returns (director, executor, thread, stop). An error
     that ends the spin is printed and kept in ``director.spin_error`` (the flight checks it)."""
@@ -206,7 +254,7 @@ def _spin_director(context):
 
     from airpulse_ros.runner import spin
 
-    director = _director_class()(context=context)
+    director = _director_class()(sim_time=sim_time, context=context)
     director.spin_error = None
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(director)
@@ -324,12 +372,27 @@ def _parse_sets(items: list[str]) -> dict[str, dict]:
     return out
 
 
+def _speed(text: str) -> float:
+    """``--speed``: a factor in [0.1, 1000] or ``max`` (0.0: as fast as the graph answers)."""
+    if text.strip().lower() == 'max':
+        return 0.0
+    try:
+        value = float(text)
+    except ValueError:
+        value = float('nan')
+    if not 0.1 <= value <= 1000.0:
+        raise argparse.ArgumentTypeError(f'{text!r}: a factor in [0.1, 1000] or max')
+    return value
+
+
 def sim_parser() -> argparse.ArgumentParser:
     """The options of ``airpulse sim`` (also what the latency bench flies with)."""
     p = argparse.ArgumentParser(prog='airpulse sim', description='Fly the simulated AirPulse closed-loop.')
     p.add_argument('--port', default=None,
                    help='use a separately started sim_board at this URL instead of starting one '
                         '(the swap a real board makes: only the port changes)')
+    p.add_argument('--speed', type=_speed, default=1.0,
+                   help='simulated seconds per wall second, or max: as fast as the graph answers (1)')
     p.add_argument('--reference-from', type=Path, default=None, metavar='LOG',
                    help="fly the pitch reference of a real flight (legacy CSV or bag), released at the "
                         "log's initial attitude; channel and gains by --channel/--set (flight/replay.py)")
@@ -383,6 +446,9 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
         overrides['sim_board']['listen'] = f'tcp://127.0.0.1:{tcp}'
         port = f'tcp://127.0.0.1:{tcp}'
     overrides['board_bridge']['port'] = port
+    speed = getattr(args, 'speed', None)
+    if start_board and speed is not None:
+        overrides['sim_board']['real_time_factor'] = speed
     overrides['attitude_controller']['channel'] = args.channel
     if args.profile:
         overrides['attitude_controller']['profile'] = args.profile
@@ -428,7 +494,9 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
         note = '' if live_url.endswith(f':{args.live_port}') else f' (port {args.live_port} is taken)'
         print(f'  live view: {live_url}{note} (Foxglove or Lichtblick: Open connection > '
               f'Foxglove WebSocket)', flush=True)
-    flight = Flight(args, order, params_files, run_dir, domain_id, simulated, port)
+    # sim time unless this run turned the board's clock off (e.g. the latency bench's wall-clock graph)
+    sim_time = simulated and overrides['sim_board'].get('publish_clock', True) is not False
+    flight = Flight(args, order, params_files, run_dir, domain_id, sim_time, port)
     flight.live_url = live_url
     code = flight.run()
     if code in (0, EXIT_NODE_DIED, EXIT_LINK_LOST, EXIT_INTERRUPTED) and not args.no_record:
@@ -522,7 +590,7 @@ class Flight:
             for exe in self.order:
                 if exe != 'sim_board':
                     self.graph.start(exe)
-            self.director = _director_class()(context=self.graph.context)
+            self.director = _director_class()(sim_time=self.simulated, context=self.graph.context)
             self.graph.add_node(self.director)
             self.graph.spin_in_background()
         else:
@@ -533,7 +601,7 @@ class Flight:
             self.context = rclpy.Context()
             rclpy.init(context=self.context, domain_id=self.domain_id)
             (self.director, self.director_executor, self.director_thread,
-             self.director_stop) = _spin_director(self.context)
+             self.director_stop) = _spin_director(self.context, sim_time=self.simulated)
 
     def _dead(self) -> list[str]:
         if self.args.composed:
@@ -598,6 +666,7 @@ class Flight:
                               + ', '.join(self.director.missing_nodes(names)), 1)
         self._check_alive()
         self._confirm_live_url()
+        pause_at = self._start_sim_time() if self.simulated else -1.0
         connect_timeout = getattr(self.args, 'connect_timeout', 15.0)
         if not _wait(lambda: (self.director.link is not None and self.director.link.connected)
                      or bool(self._dead()), connect_timeout):
@@ -625,6 +694,8 @@ class Flight:
                       + ', '.join(self.director.unrecorded_topics(flight_nodes))
                       + f' within {RECORDER_WAIT_S:.0f} s (filtered out?); arming anyway', file=sys.stderr,
                       flush=True)
+        if pause_at >= 0.0:
+            self._wait_for_pause(pause_at)
         # the controller refuses to arm until it has a fresh estimate (failsafe 'no estimate'
         # or 'stale' right after start-up): ask again until it accepts, bounded
         deadline = time.monotonic() + 15.0
@@ -636,12 +707,18 @@ class Flight:
             time.sleep(0.2)
         if not ok:
             raise FlightError(f'arming refused: {message}', 1)
-        print(f'armed ({message or "ok"}); flying for {self.args.duration:.0f} s', flush=True)
+        print(f'armed ({message or "ok"}); flying for {self.args.duration:.0f} s'
+              + (' of sim time' if self.simulated else ''), flush=True)
+        if pause_at >= 0.0:
+            ok, message = self.director.unpause()
+            if not ok:
+                raise FlightError(f'sim_board did not resume after arming: {message}', 1)
         progress = Progress(self.args.duration)
-        start = time.monotonic()
+        clock = self.director.now if self.simulated else time.monotonic
+        start, wall_start = clock(), time.monotonic()
         seen_armed = False
         try:
-            while (t := time.monotonic() - start) < self.args.duration:
+            while (t := clock() - start) < self.args.duration:
                 self._check_alive()
                 if self.director.link_lost:
                     self.director.set_armed(False, timeout=1.0)
@@ -653,13 +730,54 @@ class Flight:
                     seen_armed = True
                 elif st is not None and seen_armed:
                     self._disarmed_elsewhere()
-                time.sleep(0.1)
+                time.sleep(0.1 if not self.simulated else 0.02)
         finally:
             progress.close()
         ok, message = self.director.set_armed(False)
-        print(f'disarmed after {time.monotonic() - start:.1f} s' + ('' if ok else f' ({message})'),
-              flush=True)
+        flown, wall = clock() - start, time.monotonic() - wall_start
+        print(f'disarmed after {flown:.1f} s' + ('' if ok else f' ({message})'), flush=True)
+        if self.simulated:
+            print(f'achieved speed {flown / max(wall, 1e-9):.2f}x real time ({flown:.2f} s of sim time in '
+                  f'{wall:.2f} s of wall time)', flush=True)
         return 0
+
+    def _start_sim_time(self) -> float:
+        """Unpause ``sim_board`` once the control loop is complete; its ``pause_at_s`` (-1: none)."""
+        rec = 0 if self.args.no_record else 1
+        needed = {'imu/data_raw': 1 + rec, 'attitude': 1 + rec, 'control/modulation': 1 + rec,
+                  'servo/command': 1 + rec, 'cpg/state': 1 + rec, '/clock': 5}
+        if not _wait(lambda: not self.director.subscriber_shortfall(needed) or bool(self._dead()), 30):
+            raise FlightError('the control loop did not form within 30 s; missing subscriptions: '
+                              + ', '.join(self.director.subscriber_shortfall(needed)), 1)
+        self._check_alive()
+        if 'recorder' in self.order:   # every topic in the bag from the first sample on
+            flight_nodes = [n for n in self.order if n not in ('recorder', 'ground_station')]
+            _wait(lambda: not self.director.unrecorded_topics(flight_nodes) or bool(self._dead()),
+                  RECORDER_WAIT_S)
+        pause_at = self.director.board_pause_at()
+        deadline = time.monotonic() + 15.0
+        while True:   # refused until the bridge has connected to the board
+            self._check_alive()
+            ok, message = self.director.unpause()
+            if ok or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+        if not ok:
+            raise FlightError(f'sim_board did not start: {message} (the simulated graph runs on the '
+                              "/clock of a sim_board on this graph's ROS domain, config/sim.yaml)", 1)
+        return pause_at
+
+    def _wait_for_pause(self, pause_at: float) -> None:
+        """Until the board has paused at ``pause_at`` and the controller has taken that sample."""
+        def paused():
+            self.director.sample()
+            st = self.director.status
+            stamp = st.header.stamp.sec + st.header.stamp.nanosec * 1e-9 if st is not None else -1.0
+            return self.director.now() >= pause_at - 1e-6 and stamp >= pause_at - 1e-6
+
+        if not _wait(lambda: paused() or bool(self._dead()), 30, period=0.01):
+            raise FlightError(f'sim_board did not reach its pause at {pause_at:g} s of sim time', 1)
+        self._check_alive()
 
     def _disarmed_elsewhere(self):
         """The controller reports disarmed and this director did not ask: the flight ends, naming who."""

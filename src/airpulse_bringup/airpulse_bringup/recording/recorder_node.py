@@ -47,6 +47,7 @@ from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -165,8 +166,11 @@ class RecorderNode(Node):
         self.stopped = False
 
         self.poll_graph()
-        self.create_timer(p['discovery_period_s'], self.poll_graph)
-        self.create_timer(min(0.1, p['chunk_duration_s'] / 4), self._tick)
+        # housekeeping on the steady clock: under use_sim_time the sim clock may stand still
+        # (a paused simulator) while topics appear and chunks wait to be flushed
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(p['discovery_period_s'], self.poll_graph, clock=steady)
+        self.create_timer(min(0.1, p['chunk_duration_s'] / 4), self._tick, clock=steady)
         self.get_logger().info(
             f'recording to {self.bag_path} ({p["compression"]}, chunks <= {p["chunk_duration_s"]} s'
             + (f', {len(self._listed)} listed topics' if self._listed else '')
@@ -223,7 +227,7 @@ class RecorderNode(Node):
         def write(data: bytes, info) -> None:
             now = clock.now().nanoseconds if use_sim_time else time.time_ns()
             received[topic] += 1
-            self._last_message_ns = now
+            self._last_message_ns = time.monotonic_ns()
             if self.write_error is not None:
                 self.dropped_after_failure += 1
                 return
@@ -310,7 +314,7 @@ class RecorderNode(Node):
         if self._stop_requested_ns is not None:
             now = time.monotonic_ns()
             waited = now - self._stop_requested_ns
-            quiet = (time.time_ns() - self._last_message_ns) >= 100_000_000
+            quiet = (now - self._last_message_ns) >= 100_000_000
             if waited >= self._drain_ns or (quiet and waited >= 100_000_000):
                 self.close()
                 if self.on_stopped is not None:
