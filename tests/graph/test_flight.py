@@ -37,9 +37,15 @@ GRAPH_TOPICS = {
 
 
 class Run:
-    """`airpulse ...` as a subprocess whose output can be awaited line by line."""
+    """`airpulse ...` as a subprocess whose output can be awaited line by line.
+
+    A simulated flight runs on sim time at ``--speed max`` unless the test says otherwise: every
+    bound below is in sim time (docs/simulation.md, "Time"), none is loosened for host stalls.
+    """
 
     def __init__(self, args: list[str], tmp_path: Path, domain_id: int | None = None):
+        if args[:1] == ['sim'] and '--speed' not in args and '--port' not in args:
+            args = [*args, '--speed', 'max']
         self.domain_id = domain_id or allocate_domain_id()
         self.log_path = tmp_path / f'airpulse-{len(list(tmp_path.glob("airpulse-*.log")))}.log'
         self._log = open(self.log_path, 'wb')
@@ -195,20 +201,21 @@ def test_yaw_turn_tracked(tmp_path, channel):
 
 
 def test_swap_to_separately_started_board(tmp_path):
-    """The real-board swap: the same graph, only the bridge's port URL changes."""
+    """The real-board swap: the same graph, only the bridge's port URL changes. The board shares the
+    graph's ROS domain: it owns the graph's clock (/clock, sim/unpause), as a simulator does."""
     from airpulse_bringup.flight.graph import free_tcp_port
 
     port = free_tcp_port()
-    board_domain = allocate_domain_id()
+    domain = allocate_domain_id()
     board = subprocess.Popen(
         [AIRPULSE, 'run', 'sim_board', '--ros-args', '--params-file', str(REPO / 'config/sim.yaml'),
-         '-p', f'listen:=tcp://127.0.0.1:{port}'],
-        env=graph_env(board_domain), stdout=open(tmp_path / 'board.log', 'wb'), stderr=subprocess.STDOUT,
+         '-p', f'listen:=tcp://127.0.0.1:{port}', '-p', 'real_time_factor:=0.0'],
+        env=graph_env(domain), stdout=open(tmp_path / 'board.log', 'wb'), stderr=subprocess.STDOUT,
         start_new_session=True)
     try:
         bag = tmp_path / 'swap'
         run = Run(['sim', '--port', f'tcp://127.0.0.1:{port}', '--duration', '20', '--bag', str(bag)],
-                  tmp_path)
+                  tmp_path, domain_id=domain)
         assert run.wait(120) == 0, run.output[-4000:]
         assert 'sim_board' not in run.pids()
         assert summary_of(bag)['pitch_rmse_deg'] <= 5.0
@@ -457,3 +464,39 @@ def test_sighup_stops_the_flight_like_ctrl_c(tmp_path):
     assert code == 130, run.output[-3000:]
     assert not [n for n, pid in pids.items() if alive(pid)]
     assert (bag / 'metadata.yaml').is_file()
+
+
+def _flight_record(bag: Path, until_s: float):
+    """(servo/command (sequence, stamp, armed, pulses) in sim-time order, attitude values) up to until_s."""
+    topics = read_bag(bag)
+    until = int(until_s * 1e9)
+    servo = sorted((m.sequence, stamp_ns(m.header.stamp), bool(m.armed), tuple(int(p) for p in m.pulse_us))
+                   for _, m in topics['/servo/command'] if stamp_ns(m.header.stamp) <= until)
+    att = sorted((stamp_ns(m.header.stamp), m.pitch, m.roll, m.yaw, m.pitch_slow, m.roll_slow)
+                 for _, m in topics['/attitude'] if stamp_ns(m.header.stamp) <= until)
+    return servo, att
+
+
+def test_seeded_flight_is_deterministic_in_both_process_models_and_at_any_speed(tmp_path):
+    """The same seeded 10 s flight three times: per process at --speed max and at --speed 3, composed at
+    max. Armed at the board's pause (1 s of sim time), so the comparison runs up to 1 + 10 s minus the
+    few periods the disarming (a service call at the end) may move (docs/simulation.md, Determinism)."""
+    runs = {'process-max': ['--speed', 'max'], 'process-x3': ['--speed', '3'],
+            'composed-max': ['--speed', 'max', '--composed']}
+    records = {}
+    for name, extra in runs.items():
+        bag = tmp_path / name
+        run = Run(['sim', '--duration', '10', '--bag', str(bag), '--no-report',
+                   '--set', 'sim_board.seed=7', *extra], tmp_path)
+        assert run.wait(120) == 0, run.output[-4000:]
+        assert re.search(r'achieved speed [0-9.]+x real time', run.output)
+        board_log = (tmp_path / f'{name}.logs' / 'sim_board.log').read_text()
+        assert 'lockstep released 0 times' in board_log, board_log[-2000:]
+        records[name] = _flight_record(bag, 1.0 + 10.0 - 0.05)
+    (servo, att) = records['process-max']
+    armed = [s for s in servo if s[2]]
+    assert len(servo) >= 1090 and len(armed) >= 990, (len(servo), len(armed))   # one command per sample
+    assert len({p for *_, p in armed}) > 100                                      # the wings really flapped
+    for name, (other_servo, other_att) in records.items():
+        assert other_servo == servo, f'{name}: servo/command differs'
+        assert other_att == att, f'{name}: attitude differs'

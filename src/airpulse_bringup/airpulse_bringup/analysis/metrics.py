@@ -92,6 +92,15 @@ class FlightSeries:
                 f'{log.describe_topics()}')
 
         def times(rows):
+            # the header stamps (the sample times; sim time in a simulated bag) when every message
+            # has one, else the log times (receive times: later by the recorder's scheduling)
+            try:
+                stamps = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+                                   for _, m in rows], dtype=np.int64)
+            except AttributeError:
+                stamps = np.zeros(0, dtype=np.int64)
+            if len(stamps) == len(rows) and len(stamps) and np.all(stamps > 0):
+                return stamps
             return np.array([r[0] for r in rows], dtype=np.int64)
 
         self.t_zero_ns = int(times(att)[0])

@@ -18,6 +18,8 @@ BENCHMARKS: Commands = {
                  'board firmware core per-cycle cost, MicroPython VM vs CPython; the ESP32-S3 budget'),
     'latency': ('airpulse_bringup.benches.latency:main',
                 'IMU-in to SERVO_CMD-out latency, both process models'),
+    'sim-speed': ('airpulse_bringup.benches.sim_speed:main',
+                  'achieved speed of airpulse sim --speed max, both process models, vs the plant alone'),
 }
 
 

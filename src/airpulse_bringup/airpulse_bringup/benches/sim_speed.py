@@ -1,0 +1,96 @@
+"""``airpulse bench sim-speed``: how fast a simulated flight runs on simulated time.
+
+Flies ``airpulse sim --speed max`` (docs/simulation.md, "Time": strict lockstep,
+as fast as the graph answers) for ``--duration`` seconds of sim time in both
+process models and prints the achieved speed (sim seconds flown per wall
+second, from the director's own line) side by side with the plant alone: the
+simulated board's firmware and plant (:class:`~airpulse_bridge.sim.firmware.SimFirmware`)
+stepped in lockstep by an in-process host that answers every IMU sample at
+once, measured in the same run: the ceiling the graph's message passing is
+compared to. Targets (issue 15, a 2-core machine): a 20 s flight in <= 8 s of
+wall time per process (>= 2.5x), <= 5 s composed (>= 4x). The machine's load
+average is printed with the table: the benchmark shares the CPU with it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+TARGETS = {'per-process': 2.5, 'composed': 4.0}
+
+
+def plant_alone(duration: float) -> tuple[float, float]:
+    """(wall s, speed) of the firmware + plant over ``duration`` s in lockstep, a host answering at once."""
+    from airpulse_bridge.link import protocol as proto
+    from airpulse_bridge.sim.firmware import FirmwareConfig, SimFirmware
+
+    fw = SimFirmware(config=FirmwareConfig(lockstep=True, sim_clock=True, launch_delay=0.5))
+    enc = proto.Encoder()
+    dec = proto.Decoder()
+    fw.engage_lockstep(1)
+    n = int(round(duration * 100))
+    t0 = time.perf_counter()
+    for k in range(n):
+        if k % 20 == 0:
+            fw.receive(enc.encode(proto.Heartbeat(sender=proto.SENDER_HOST, armed=True)))
+        dec.feed(fw.advance(0.01))
+        y = 0.785 * math.sin(2 * math.pi * 3.25 * k * 0.01)
+        fw.receive(enc.encode(proto.ServoCmd(sequence=k, armed=True,
+                                             pulse_us=(int(1400 + 896 * y), int(1600 - 896 * y)))))
+    wall = time.perf_counter() - t0
+    return wall, fw.physics_time / wall
+
+
+def fly(duration: float, composed: bool, domain_id: int, workdir: Path) -> tuple[float, float, str]:
+    """(wall s of the flight, achieved speed, whole-run wall s) of one ``airpulse sim --speed max``."""
+    exe = str(Path(sys.executable).parent / 'airpulse')
+    bag = workdir / ('composed' if composed else 'process')
+    cmd = [exe, 'sim', '--speed', 'max', '--duration', str(duration), '--no-report', '--bag', str(bag),
+           '--domain-id', str(domain_id)] + (['--composed'] if composed else [])
+    t0 = time.monotonic()
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300 + 10 * duration, cwd=workdir)
+    total = time.monotonic() - t0
+    m = re.search(r'achieved speed ([0-9.]+)x real time \(([0-9.]+) s of sim time in ([0-9.]+) s', out.stdout)
+    if out.returncode != 0 or not m:
+        raise RuntimeError(f'airpulse sim exited {out.returncode}:\n{(out.stdout + out.stderr)[-2000:]}')
+    return float(m.group(3)), float(m.group(1)), total
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog='airpulse bench sim-speed', description=__doc__.splitlines()[0])
+    p.add_argument('--duration', type=float, default=20.0, help='sim seconds per flight (20)')
+    p.add_argument('--domain-id', type=int, default=None,
+                   help='ROS_DOMAIN_ID of the flights (default: random)')
+    args = p.parse_args(argv)
+    from airpulse_bringup.flight.graph import pick_domain_id
+
+    domain = args.domain_id if args.domain_id is not None else pick_domain_id()
+    load0 = os.getloadavg()[0]
+    rows = []
+    wall, speed = plant_alone(args.duration)
+    rows.append(('plant alone (firmware + plant, lockstep)', wall, speed, None, None))
+    with tempfile.TemporaryDirectory(prefix='airpulse-sim-speed-') as tmp:
+        for name, composed in (('per-process', False), ('composed', True)):
+            wall, speed, total = fly(args.duration, composed, domain, Path(tmp))
+            rows.append((f'airpulse sim --speed max, {name}', wall, speed, total, TARGETS[name]))
+    print(f'{args.duration:g} s of sim time per run; load average {load0:.2f} at the start, '
+          f'{os.getloadavg()[0]:.2f} at the end, {os.cpu_count()} CPUs')
+    print(f'{"run":<44} {"flight wall [s]":>15} {"speed [x]":>10} {"whole run [s]":>14} {"target":>14}')
+    status = 0
+    for name, wall, speed, total, target in rows:
+        tgt = '' if target is None else f'>= {target:g}x ({args.duration / target:.0f} s)'
+        whole = '' if total is None else f'{total:.1f}'
+        print(f'{name:<44} {wall:>15.2f} {speed:>10.2f} {whole:>14} {tgt:>14}')
+    return status
+
+
+if __name__ == '__main__':
+    sys.exit(main(sys.argv[1:]))
