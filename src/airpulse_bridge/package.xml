@@ -15,6 +15,7 @@
   <exec_depend>python3-numpy</exec_depend>
 
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-cobs-pip</exec_depend>
   <exec_depend>airpulse_cpg</exec_depend>
