@@ -148,6 +148,10 @@ def measure(composed: bool, imu_rate: int, cpg_mode: str, realtime: bool, durati
             *(['--composed'] if composed else []), *(['--no-realtime'] if not realtime else []),
             *(['--domain-id', str(domain_id)] if domain_id is not None else [])]
     for item in ('sim_board.lockstep=false',  # a free-running board, as the real one
+                 # on the wall clock, as the real board's graph (no /clock, no use_sim_time)
+                 'sim_board.publish_clock=false', 'board_bridge.use_sim_time=false',
+                 'estimator.use_sim_time=false', 'attitude_controller.use_sim_time=false',
+                 'star_cpg.use_sim_time=false', 'recorder.use_sim_time=false',
                  f'sim_board.imu_rate_hz={imu_rate}', f'board_bridge.latency_log={log}',
                  f'star_cpg.mode={cpg_mode}', f'star_cpg.servo_rate_hz={imu_rate}',
                  f'estimator.constant_dt={1.0 / imu_rate}', *sets):
