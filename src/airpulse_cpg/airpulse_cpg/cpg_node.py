@@ -307,7 +307,9 @@ class StarCpgNode(Node):
     def _step(self, now: int, dt: float) -> None:
         self._last_step_ns = now
         if self.armed:
-            y = self.cpg.step(dt)
+            # dt 0: a second step at one clock reading (a modulation at the arming, sim time standing
+            # still): the wings hold their angles, the rhythm does not advance
+            y = self.cpg.step(dt) if dt > 0.0 else (self.cpg.left.stroke, self.cpg.right.stroke)
         else:
             park = self.p['park_angle_deg'] * DEG
             y = (park, park)
