@@ -63,7 +63,8 @@ def _example_reference():
 
 def test_twin_flies_the_replayed_reference_of_the_example_log():
     """Measured: the in-process twin and the ROS graph (`airpulse sim --reference-from`) agree on
-    this replay to about 1 % fit and 0.1 g (graph: fit 8.9 %, |a| 2.06 +- 0.96 g, forward -0.10 g)."""
+    this replay to about 1 % fit and 0.1 g (graph, before the calibrated lever arm: fit 8.9 %,
+    |a| 2.06 +- 0.96 g, forward -0.10 g; twin 9.6 %, 2.02 +- 0.89 g, -0.10 g)."""
     r = _example_reference()
     times, levels = np.array(r.step_times), np.radians(r.step_pitch_deg)
     f = twin.fly(lambda t: levels[np.searchsorted(times, t, 'right') - 1], r.duration_s,

@@ -8,7 +8,7 @@ released at the log's hand-held pitch, on the trial's channel and gains (options
 parameters of :data:`~airpulse_bringup.analysis.twin.PARAMETERS` are fitted within their
 physical bounds (``scipy.optimize.minimize``, bounded Powell in normalised coordinates) to
 
-``J = (1 - fit/100) + ((|a|_mean ratio - 1)/0.1)^2/4 + ((|a|_std ratio - 1)/0.1)^2/4
+``J = 3 (1 - fit/100) + ((|a|_mean ratio - 1)/0.1)^2/4 + ((|a|_std ratio - 1)/0.1)^2/4
 + ((forward_mean_sim - forward_mean_real)/0.05 g)^2/4 + ((power ratio - 1)/0.05)^2/4``
 
 on the FIT part of every log (the flight's first ``--split`` fraction): fit = the twin fit of
@@ -37,8 +37,11 @@ from airpulse_bringup.flight.replay import reference_from_log
 
 __all__ = ['Trial', 'evaluate', 'calibrate', 'main']
 
+# the plant's parameters (PlantParams: what the simulated board flies); the sensor's mounting
+# and bias (imu_mount_pitch_deg, accel_bias_x) are fitted on request (--params), the twin only
 DEFAULT_PARAMS = ('eff_pitch_offset', 'rot_damping_pitch', 'servo_tau', 'servo_rate_max', 'cg_offset_x',
-                  'hinge_aero_coeff', 'imu_offset_x', 'imu_offset_z', 'imu_mount_pitch_deg', 'accel_bias_x')
+                  'hinge_aero_coeff', 'imu_offset_x', 'imu_offset_z')
+PITCH_WEIGHT = 3.0     # the slow-pitch fit against the four body-motion terms
 
 
 @dataclass
@@ -98,7 +101,7 @@ def cost_of(s: dict) -> float:
     am, asd, fw, pw = s['accel_mean_g'], s['accel_std_g'], s['forward_mean_g'], s['power_w']
     body = (((am[0] / am[1] - 1.0) / 0.1) ** 2 + ((asd[0] / asd[1] - 1.0) / 0.1) ** 2
             + ((fw[0] - fw[1]) / 0.05) ** 2 + ((pw[0] / pw[1] - 1.0) / 0.05) ** 2)
-    return (1.0 - fit / 100.0) + body / 4.0
+    return PITCH_WEIGHT * (1.0 - fit / 100.0) + body / 4.0
 
 
 def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gains) -> dict:
