@@ -48,7 +48,8 @@ def test_core_against_board_bridge_over_a_pty_1khz(ros_context, tmp_path):
             seq[0] += 1
             servo.publish(ServoCommand(sequence=seq[0], armed=True, pulse_us=[1700, 1300]))
         probe.create_timer(0.01, command)       # the controller's 100 Hz servo loop
-        params = {'port': str(link), 'status_period': 0.2, 'retry_period': 0.1}
+        # the probe plays the graph's CPG: the only publisher whose servo/command the bridge forwards
+        params = {'port': str(link), 'status_period': 0.2, 'retry_period': 0.1, 'cpg_node': 'probe'}
         node = BoardBridge(context=ctx.context,
                            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
         ctx.add_node(node)
