@@ -422,6 +422,10 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
     ``sim_board`` unless ``port`` names one already running."""
     if args.domain_id is not None:
         busy = airpulse_nodes_on(args.domain_id)
+        if port is not None:
+            # the board this flight swaps to may share the domain: a simulated board owns the
+            # graph's clock (docs/simulation.md); any other AirPulse node means another flight
+            busy = [n for n in busy if n != 'sim_board']
         if busy:
             print(f'airpulse: ROS_DOMAIN_ID {args.domain_id} already has AirPulse nodes ({", ".join(busy)}): '
                   'another flight is on it; pick another --domain-id', file=sys.stderr, flush=True)
