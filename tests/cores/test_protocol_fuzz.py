@@ -14,6 +14,8 @@ import os
 import random
 import time
 
+import pytest
+
 from airpulse_bridge.link import protocol as p
 
 N_FRAMES = int(os.environ.get('AIRPULSE_FUZZ_FRAMES', '1000000'))
@@ -171,6 +173,7 @@ def run_fuzz(n_frames: int = N_FRAMES, seed: int = 6) -> dict:
             'garbage': garbage, 'stats': d.stats, 'decode_s': dt, 'bytes': sum(len(c) for c in chunks)}
 
 
+@pytest.mark.slow
 def test_fuzz_million_frames_no_false_accept_full_recovery():
     res = run_fuzz()
     out, expected, st = res['out'], res['expected'], res['stats']

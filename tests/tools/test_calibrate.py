@@ -77,6 +77,7 @@ def test_twin_flies_the_replayed_reference_of_the_example_log():
     assert 20.0 < np.degrees(np.std(f.pitch)) < 35.0               # the wingbeat pitch swing
 
 
+@pytest.mark.slow
 def test_calibration_recovers_a_known_parameter():
     """A 'real' flight flown by the twin with cg_offset_x = 15 mm: calibrating that parameter from
     the default finds it again (held-out part included) and improves the fit."""

@@ -105,6 +105,7 @@ def _cut_points(n: int) -> list[int]:
     return sorted({int(n * k / 40) for k in range(1, 40)} | {8, 20, n - 5, n - 1})
 
 
+@pytest.mark.slow
 def test_truncated_mcap_every_cut_point(good_bag, tmp_path, capsys):
     """A recording cut anywhere (dir or file): the readers keep what is complete or say what is wrong."""
     data = (good_bag / 'bag_0.mcap').read_bytes()

@@ -99,6 +99,7 @@ def _designed_bag(path, t_shift=0.0, pitch_bias_deg=0.0):
             w.write_message('imu/data_raw', imu, ns)
 
 
+@pytest.mark.slow
 def test_compare_aligns_flights_at_their_start(tmp_path, capsys):
     a, b = tmp_path / 'a', tmp_path / 'b'
     _designed_bag(a)

@@ -144,6 +144,7 @@ def test_command_on_a_bag_writes_json_and_plot(tmp_path, capsys):
 FLAPPING = (4.9, 18.3)
 
 
+@pytest.mark.slow
 def test_paper_flight_log_pitch_offset_trial2():
     """Acceptance: Target_pitch -> LRS_pitch of the paper's trial over its flapping interval
     gives a stable model whose fit is comparable with the paper's table (55.77 %, RMSE

@@ -46,6 +46,7 @@ def legacy_report(flight_log, tmp_path_factory):
     return json.loads((out / 'summary.json').read_text()), out
 
 
+@pytest.mark.slow
 def test_legacy_log_figures_and_summary(legacy_report):
     summary, out = legacy_report
     for name in FIGURES:
@@ -171,6 +172,7 @@ def sim_report(tmp_path_factory):
     return report.write_report(bag), bag
 
 
+@pytest.mark.slow
 def test_sim_flight_numbers_by_design(sim_report):
     summary, bag = sim_report
     out = bag / 'report'   # the default output directory, as `airpulse sim` uses it
