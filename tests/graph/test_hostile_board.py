@@ -181,14 +181,16 @@ def test_hostile_board_soak(tmp_path):
     board_port = free_tcp_port()
     board = subprocess.Popen(
         [AIRPULSE, 'run', 'sim_board', '--ros-args', '--params-file', str(REPO / 'config/sim.yaml'),
-         '-p', f'listen:=tcp://127.0.0.1:{board_port}'],
+         '-p', f'listen:=tcp://127.0.0.1:{board_port}', '-p', 'publish_clock:=false'],
         env=graph_env(allocate_domain_id()), stdout=open(tmp_path / 'board.log', 'wb'),
         stderr=subprocess.STDOUT, start_new_session=True)
     proxy = HostileProxy(board_port)
     bag = tmp_path / 'soak'
     try:
-        run = Run(['sim', '--port', proxy.url, '--duration', '70', '--bag', str(bag), '--no-report'],
-                  tmp_path)
+        # a hostile board is a board of its own (its own ROS domain, its own clock): the graph flies
+        # it on the wall clock, as it flies the real board (docs/simulation.md "Time")
+        run = Run(['sim', '--port', proxy.url, '--duration', '70', '--bag', str(bag), '--no-report',
+                   '--set', 'sim_board.publish_clock=false'], tmp_path)
         code = run.wait(200)
     finally:
         proxy.close()

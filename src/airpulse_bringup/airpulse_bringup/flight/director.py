@@ -484,6 +484,12 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
         live_url = f'ws://127.0.0.1:{live_port}'
     for node, params in _parse_sets(args.set).items():
         overrides[node].update(params)
+    # sim time unless this run turned the board's clock off (a board of its own, the latency
+    # bench's wall-clock graph): then every node runs on the wall clock, as with the real board
+    sim_time = simulated and overrides['sim_board'].get('publish_clock', True) is not False
+    if simulated and not sim_time:
+        for node in NODES:
+            overrides[node].setdefault('use_sim_time', False)
     params_files = [config_file('sim' if simulated else 'esp32'), *args.params_file,
                     write_overrides(run_dir / 'overrides.yaml', overrides)]
 
@@ -498,8 +504,6 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
         note = '' if live_url.endswith(f':{args.live_port}') else f' (port {args.live_port} is taken)'
         print(f'  live view: {live_url}{note} (Foxglove or Lichtblick: Open connection > '
               f'Foxglove WebSocket)', flush=True)
-    # sim time unless this run turned the board's clock off (e.g. the latency bench's wall-clock graph)
-    sim_time = simulated and overrides['sim_board'].get('publish_clock', True) is not False
     flight = Flight(args, order, params_files, run_dir, domain_id, sim_time, port)
     flight.live_url = live_url
     code = flight.run()
