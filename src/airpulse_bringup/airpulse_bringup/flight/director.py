@@ -457,8 +457,14 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
     if args.profile:
         overrides['attitude_controller']['profile'] = args.profile
     overrides['recorder']['bag'] = str(bag)
+    # Real-time scheduling serves a graph that keeps pace with a wall clock (the real board, a
+    # simulation at x1). Faster than real time the lockstep graph runs flat out: at SCHED_FIFO it
+    # would starve every other process of the machine, and the sim clock needs no deadline.
+    realtime = not getattr(args, 'no_realtime', False) and not (start_board and speed not in (None, 1.0))
+    if not realtime and not getattr(args, 'no_realtime', False):
+        print('  real-time scheduling off: the simulation runs faster than real time (--speed)', flush=True)
     for node in REALTIME_NODES:
-        overrides[node]['realtime.enabled'] = not getattr(args, 'no_realtime', False)
+        overrides[node]['realtime.enabled'] = realtime
     if getattr(args, 'reference_from', None) is not None:
         from airpulse_bringup.analysis.errors import AnalysisError
         from airpulse_bringup.flight.replay import reference_from_log

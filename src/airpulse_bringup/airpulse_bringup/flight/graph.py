@@ -84,7 +84,7 @@ def domain_range(environ: dict | None = None) -> tuple[int, int]:
 
 #: node names of an AirPulse graph (its nodes and the flight director's)
 AIRPULSE_NODE_NAMES = frozenset(NODES) | {'flight_director', 'flight_director_probe'}
-DOMAIN_PROBE_S = 2.0        # node names follow endpoint discovery (1.5 s missed some when loaded)
+DOMAIN_PROBE_S = 3.0        # node names follow endpoint discovery (1.5 and 2 s missed some when loaded)
 
 
 def airpulse_nodes_on(domain_id: int, seconds: float = DOMAIN_PROBE_S) -> list[str]:
