@@ -510,12 +510,7 @@ class SimBoardNode(Node):
                 hold_since = None
                 out = fw.advance(chunk)
                 self.link.send(out)
-                if fw.log:
-                    self._log_firmware()
-                pt = fw.physics_time
-                if pt >= next_gt - 1e-9:
-                    next_gt = pt + gt_period if pt - next_gt > gt_period else next_gt + gt_period
-                    self._publish_truth()
+                next_gt = self._after_advance(next_gt, gt_period)
                 # pacing: the board clock runs at rtf x wall time
                 lag = (fw.time - sim0) / rtf - (time.monotonic() - wall0)
                 if lag > 0:
@@ -598,12 +593,7 @@ class SimBoardNode(Node):
                 out = fw.advance(period)
                 self._publish_clock()
                 self.link.send(out)
-                if fw.log:
-                    self._log_firmware()
-                pt = fw.physics_time
-                if pt >= next_gt - 1e-9:
-                    next_gt = pt + gt_period if pt - next_gt > gt_period else next_gt + gt_period
-                    self._publish_truth()
+                next_gt = self._after_advance(next_gt, gt_period)
                 pace = rtf if fw.lockstep_engaged else free_rtf
                 if pace > 0.0:
                     lag = (fw.physics_time - sim0) / pace - (time.monotonic() - wall0)
@@ -617,6 +607,18 @@ class SimBoardNode(Node):
 
     def _publish_clock(self) -> None:
         self.pub_clock.publish(Clock(clock=ns_to_stamp(int(round(self.fw.physics_time * 1e9)))))
+
+    def _after_advance(self, next_gt: float, gt_period: float) -> float:
+        """After a physics advance (either clock): the firmware's log lines, and the ground truth
+        when its period is due. Returns the next ground-truth time."""
+        fw = self.fw
+        if fw.log:
+            self._log_firmware()
+        pt = fw.physics_time
+        if pt >= next_gt - 1e-9:
+            next_gt = pt + gt_period if pt - next_gt > gt_period else next_gt + gt_period
+            self._publish_truth()
+        return next_gt
 
     def _log_firmware(self) -> None:
         """The board's TEXT lines also in this node's log (the host may be gone: a watchdog trip)."""
