@@ -119,6 +119,7 @@ def test_rogue_publishers_on_every_input_topic(tmp_path):
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=run.domain_id)
     stop = threading.Event()
+    spinner = None
     try:
         rogue = rclpy.create_node('rogue', context=context)
         watch = rclpy.create_node('soak_watch', context=context)
@@ -162,6 +163,8 @@ def test_rogue_publishers_on_every_input_topic(tmp_path):
         code = run.wait(90)
     finally:
         stop.set()
+        if spinner is not None:
+            spinner.join(timeout=5)   # before the context goes: its last spin_once must not see it shut
         rclpy.try_shutdown(context=context)
     out = run.output
     assert code == 0, out[-4000:]

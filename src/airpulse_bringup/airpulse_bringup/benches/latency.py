@@ -123,8 +123,10 @@ class CpuSampler:
 
     def per_frame_ms(self, arrivals: np.ndarray, settle_ns: int = 1_000_000_000) -> dict[str, list[float]]:
         """CPU ms per IMU frame of each process (whole, main thread) between two samples inside
-        the armed window."""
-        t0, t1 = arrivals.min() + settle_ns, arrivals.max()
+        the armed window, after a settling time of ``settle_ns`` (at most a quarter of the window,
+        so a short run still has a split)."""
+        first, t1 = int(arrivals.min()), int(arrivals.max())
+        t0 = first + min(settle_ns, (t1 - first) // 4)
         inside = [(t, cpu) for t, cpu in self.samples if t0 <= t <= t1]
         if len(inside) < 2:
             return {}
