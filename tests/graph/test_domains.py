@@ -6,7 +6,8 @@ from __future__ import annotations
 import re
 
 from airpulse_bringup.flight import graph
-from airpulse_bringup.flight.director import EXIT_DOMAIN_BUSY, run_name
+from airpulse_bringup.flight.commands import run_name
+from airpulse_bringup.flight.director import EXIT_DOMAIN_BUSY
 from tests.graph.test_flight import Run
 
 

@@ -126,9 +126,9 @@ def test_compare_aligns_flights_at_their_start(tmp_path, capsys):
 
 
 def test_sim_reference_from_a_log_without_a_flight_is_refused(tmp_path, capsys):
-    from airpulse_bringup.flight import director
+    from airpulse_bringup.flight import commands
 
-    rc = director.sim_main(['--reference-from', str(tmp_path / 'nothing.csv'), '--bag', str(tmp_path / 'b'),
+    rc = commands.sim_main(['--reference-from', str(tmp_path / 'nothing.csv'), '--bag', str(tmp_path / 'b'),
                             '--domain-id', '121'])
     assert rc == 2
     err = capsys.readouterr().err

@@ -140,7 +140,8 @@ class CpuSampler:
 
 def measure(composed: bool, imu_rate: int, cpg_mode: str, realtime: bool, duration: float,
             work: Path, domain_id: int | None = None, sets: tuple[str, ...] = ()) -> dict:
-    from airpulse_bringup.flight.director import fly_graph, sim_parser
+    from airpulse_bringup.flight.commands import fly_graph
+    from airpulse_bringup.flight.options import sim_parser
 
     model = 'composed' if composed else 'process'
     stem = f'latency-{model}-{imu_rate}-{cpg_mode}-{"rt" if realtime else "normal"}'

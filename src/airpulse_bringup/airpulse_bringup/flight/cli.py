@@ -12,10 +12,10 @@ from airpulse_bringup.dispatch import Commands, Dispatcher
 
 # name -> (module:function, one-line help)
 COMMANDS: Commands = {
-    'sim': ('airpulse_bringup.flight.director:sim_main',
+    'sim': ('airpulse_bringup.flight.commands:sim_main',
             'fly the simulated robot closed-loop (the main job)'),
-    'fly': ('airpulse_bringup.flight.director:fly_main', 'fly the real board: the graph on --port URL'),
-    'run': ('airpulse_bringup.flight.director:run_main', 'start one node as `ros2 run` would'),
+    'fly': ('airpulse_bringup.flight.commands:fly_main', 'fly the real board: the graph on --port URL'),
+    'run': ('airpulse_bringup.flight.commands:run_main', 'start one node as `ros2 run` would'),
     'firmware': ('airpulse_bringup.flight.firmware_deploy:main',
                  'the board firmware: `firmware deploy --port PORT` (mpremote)'),
     'import-csv': ('airpulse_bringup.analysis.import_csv:main',

@@ -1,0 +1,221 @@
+"""The flight director's ROS node: what a flight watches of the graph and the calls it makes.
+
+It takes ``board/link`` (from the graph's bridge only) and ``board/power``, samples the newest
+``control/status`` and ``control/modulation`` on demand (:class:`FlightProbe`), asks the graph who is
+on it, who records what and who else holds an ``arm`` client, and calls the controller's ``arm`` and
+``sim_board``'s ``sim/unpause`` services. The flight sequence that uses it is
+:mod:`airpulse_bringup.flight.director`. rclpy is imported only when a director is made
+(``airpulse --help`` stays fast).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+
+ARM_SERVICE = 'arm'
+UNPAUSE_SERVICE = 'sim/unpause'
+
+
+def director_class():
+    """The flight director node (imports rclpy lazily: ``airpulse --help`` stays fast)."""
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_srvs.srv import SetBool, Trigger
+
+    from airpulse_msgs.msg import ControllerStatus, LinkStatus, Modulation, PowerStatus
+    from airpulse_ros import STATE_QOS
+
+    # the progress display samples the high-rate topics: the newest message only, no retransmission
+    SAMPLED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.BEST_EFFORT)
+
+    class FlightProbe(Node):
+        """The flight's view of the control loop's topics (``control/status``, ``control/modulation``,
+        100-1000 Hz), taken only when :meth:`sample` is called (the progress display, 10 Hz): its
+        subscriptions keep the newest message in DDS and are spun by their own executor on demand,
+        so watching a flight costs a few callbacks per second, not one per control step."""
+
+        def __init__(self, **kwargs):
+            super().__init__('flight_director_probe', **kwargs)
+            self.status: ControllerStatus | None = None
+            self.modulation: Modulation | None = None
+            self.create_subscription(ControllerStatus, 'control/status', self._on_status, SAMPLED_QOS)
+            self.create_subscription(Modulation, 'control/modulation', self._on_mod, SAMPLED_QOS)
+            self._executor = SingleThreadedExecutor(context=self.context)
+            self._executor.add_node(self)
+
+        def _on_status(self, msg):
+            self.status = msg
+
+        def _on_mod(self, msg):
+            self.modulation = msg
+
+        def sample(self) -> None:
+            for _ in range(4):  # at most one pending message per subscription (depth 1)
+                self._executor.spin_once(timeout_sec=0.0)
+
+        def destroy_node(self):
+            self._executor.shutdown(timeout_sec=1.0)
+            return super().destroy_node()
+
+    class FlightDirector(Node):
+        """Watches the graph during a flight and arms/disarms the controller."""
+
+        def __init__(self, sim_time: bool = False, **kwargs):
+            super().__init__('flight_director', parameter_overrides=[
+                Parameter('use_sim_time', Parameter.Type.BOOL, bool(sim_time))], **kwargs)
+            self.sim_time = bool(sim_time)
+            self.link: LinkStatus | None = None
+            self.power: PowerStatus | None = None
+            self.link_was_up = False
+            self.link_lost = False
+            self.probe = FlightProbe(**kwargs)
+            from airpulse_ros.identity import PublisherGate, create_identified_subscription
+
+            self.link_gate = PublisherGate(self, 'board/link', 'board_bridge')
+            create_identified_subscription(self, LinkStatus, 'board/link', self._on_link, STATE_QOS)
+            self.create_subscription(PowerStatus, 'board/power', self._on_power, 10)
+            self.arm_client = self.create_client(SetBool, ARM_SERVICE)
+            self.unpause_client = self.create_client(Trigger, UNPAUSE_SERVICE)
+            self.board_params_client = self.create_client(GetParameters, '/sim_board/get_parameters')
+
+        def now(self) -> float:
+            """This node's clock [s]: the sim time under use_sim_time."""
+            return self.get_clock().now().nanoseconds * 1e-9
+
+        def _call(self, client, request, timeout: float):
+            if not client.wait_for_service(timeout_sec=timeout):
+                return None
+            done = threading.Event()
+            future = client.call_async(request)
+            future.add_done_callback(lambda _: done.set())
+            return future.result() if done.wait(timeout) else None
+
+        def unpause(self, timeout: float = 5.0) -> tuple[bool, str]:
+            result = self._call(self.unpause_client, Trigger.Request(), timeout)
+            if result is None:
+                return False, f'service {self.unpause_client.srv_name} not available'
+            return bool(result.success), result.message
+
+        def board_pause_at(self, timeout: float = 5.0) -> float:
+            """``sim_board``'s ``pause_at_s`` (negative: it does not pause)."""
+            result = self._call(self.board_params_client, GetParameters.Request(names=['pause_at_s']),
+                                timeout)
+            if result is None or not result.values:
+                return -1.0
+            return float(result.values[0].double_value)
+
+        def subscriber_shortfall(self, needed: dict[str, int]) -> list[str]:
+            """Topics with fewer subscriptions than ``needed`` (the loop is not complete yet)."""
+            return [f'{topic} ({self.count_subscribers(topic)}/{n})' for topic, n in needed.items()
+                    if self.count_subscribers(topic) < n]
+
+        @property
+        def status(self) -> ControllerStatus | None:
+            return self.probe.status
+
+        @property
+        def modulation(self) -> Modulation | None:
+            return self.probe.modulation
+
+        def sample(self) -> None:
+            """Take the newest ``control/status`` and ``control/modulation`` (call from one thread)."""
+            self.probe.sample()
+
+        def destroy_node(self):
+            self.probe.destroy_node()
+            return super().destroy_node()
+
+        def _on_link(self, msg, gid=None):
+            if not self.link_gate.check(gid)[0]:     # only the graph's bridge speaks for the board
+                return
+            self.link = msg
+            if msg.connected:
+                self.link_was_up = True
+            elif self.link_was_up:
+                self.link_lost = True
+
+        def _on_power(self, msg):
+            self.power = msg
+
+        def set_armed(self, armed: bool, timeout: float = 5.0) -> tuple[bool, str]:
+            if not self.arm_client.wait_for_service(timeout_sec=timeout):
+                return False, f'service {self.arm_client.srv_name} not available'
+            done = threading.Event()
+            future = self.arm_client.call_async(SetBool.Request(data=armed))
+            future.add_done_callback(lambda _: done.set())
+            if not done.wait(timeout):
+                return False, 'no answer from the arm service'
+            result = future.result()
+            return bool(result.success), result.message
+
+        def arm_clients(self) -> list[str]:
+            """Nodes other than this one with a client of the controller's ``arm`` service."""
+            service = self.resolve_service_name(ARM_SERVICE)
+            found = []
+            for name, ns in self.get_node_names_and_namespaces():
+                if name == self.get_name() and ns == self.get_namespace():
+                    continue
+                try:
+                    clients = self.get_client_names_and_types_by_node(name, ns)
+                except Exception:  # noqa: BLE001 - the node left the graph meanwhile
+                    continue
+                if any(c == service for c, _ in clients):
+                    found.append(ns.rstrip('/') + '/' + name)
+            return found
+
+        def missing_nodes(self, names: list[str]) -> list[str]:
+            present = set(self.get_node_names())
+            return [n for n in names if n not in present]
+
+        def imu_flowing(self) -> bool:
+            """The board is connected and its IMU frames arrive (``board/link``: not ``imu_missing``)."""
+            link = self.link
+            return (link is not None and link.connected and not link.imu_missing
+                    and math.isfinite(link.imu_age))
+
+        def unrecorded_topics(self, graph_nodes: list[str], recorder: str = 'recorder') -> list[str]:
+            """Topics published by ``graph_nodes`` that ``recorder`` has no subscription on (yet)."""
+            out = []
+            for topic, _types in self.get_topic_names_and_types():
+                if not any(i.node_name in graph_nodes for i in self.get_publishers_info_by_topic(topic)):
+                    continue
+                if not any(i.node_name == recorder for i in self.get_subscriptions_info_by_topic(topic)):
+                    out.append(topic)
+            return out
+
+    return FlightDirector
+
+
+def spin_director(context, sim_time: bool = False):
+    """Create the director in ``context`` and spin it on a background thread with the nodes' own
+    loop (:func:`airpulse_ros.runner.spin`); returns (director, executor, thread, stop). An error
+    that ends the spin is printed and kept in ``director.spin_error`` (the flight checks it)."""
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from airpulse_ros.runner import spin
+
+    director = director_class()(sim_time=sim_time, context=context)
+    director.spin_error = None
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(director)
+    stop = threading.Event()
+
+    def run():
+        try:
+            spin(executor, context=context, stop=stop)
+        except ExternalShutdownException:  # the context was shut down under it: the flight is over
+            pass
+        except BaseException as exc:
+            director.spin_error = exc
+            print(f'airpulse: the flight director stopped spinning: {exc!r}', file=sys.stderr, flush=True)
+            raise
+
+    thread = threading.Thread(target=run, name='director', daemon=True)
+    thread.start()
+    return director, executor, thread, stop
