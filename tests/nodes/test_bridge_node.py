@@ -277,13 +277,13 @@ def test_bridge_end_to_end_with_reconnect(ros_context, tmp_path, kind):
         assert board.received(p.ServoCmd) == [p.ServoCmd(5, True, (1100, 1900))]
         n_hb = len(board.received(p.Heartbeat))
         assert ctx.spin_until(lambda: any(h.armed for h in board.received(p.Heartbeat)[n_hb:]), 3)
-        assert [r[0] for r in node.latency_records] == [stamps[3]]
-        key, arrival, sent = node.latency_records[0]
+        assert [r[0] for r in node.latency.records] == [stamps[3]]
+        key, arrival, sent = node.latency.records[0]
         assert 0 < sent - arrival < 5e9
         # frames before sample 3 never got a command of their own: counted lost; later ones pending
-        assert node.imu_superseded >= 3
-        assert not any(s in node._imu_arrivals for s in stamps[:4])
-        assert all(s in node._imu_arrivals for s in stamps[4:])
+        assert node.latency.superseded >= 3
+        assert not any(node.latency.waiting(s) for s in stamps[:4])
+        assert all(node.latency.waiting(s) for s in stamps[4:])
 
         # corrupted frames are counted, not published; the sequence gap they leave is reported
         for i in range(3):
@@ -318,7 +318,7 @@ def test_bridge_end_to_end_with_reconnect(ros_context, tmp_path, kind):
         board.close()
     lines = (tmp_path / 'latency.csv').read_text().splitlines()
     assert lines[-1] == f'{key},{arrival},{sent}'
-    assert len(lines) == 1 + node.imu_superseded and all(x.endswith(',-1') for x in lines[:-1])
+    assert len(lines) == 1 + node.latency.superseded and all(x.endswith(',-1') for x in lines[:-1])
 
 
 def test_board_declared_lost_after_timeout(ros_context, tmp_path):
@@ -516,6 +516,6 @@ def test_servo_commands_only_from_star_cpg_and_inside_the_calibrated_limits(ros_
         probe.servo.publish(ServoCommand(sequence=7, armed=True, pulse_us=[65535, 0]))
         assert ctx.spin_until(lambda: board.received(p.ServoCmd), 5)
         assert board.received(p.ServoCmd) == [p.ServoCmd(7, True, (2500, 500))]
-        assert node.servo_pulses_clamped == 1
+        assert node.servo_limits.clamped == 1
     finally:
         board.close()

@@ -2,10 +2,14 @@
 
 Thin layer over the ROS-free cores :mod:`airpulse_bridge.link.protocol` (codec),
 :mod:`airpulse_bridge.link.transport` (self-healing port thread on pyserial's
-``serial_for_url``) and :mod:`airpulse_bridge.link.board_clock` (board µs clock ->
-host time). The board is the paper's flight board (Methods, "Fabrication of
-robot components"): ICM-42688-P IMU, BMM350 magnetometer, BMP390L barometer,
-INA219 per-servo current, two PWM wing servos, ELRS override; or ``sim_board``.
+``serial_for_url``), :mod:`airpulse_bridge.link.board_clock` (board µs clock ->
+host time), :mod:`airpulse_bridge.link.supervision` (connected, IMU missing, the
+host's arm request, link rates), :mod:`airpulse_bridge.link.servo_limits` (the
+calibrated pulse limits), :mod:`airpulse_bridge.link.latency` (IMU-in ->
+SERVO_CMD-out matching) and :mod:`airpulse_bridge.link.board_text`. The board
+is the paper's flight board (Methods, "Fabrication of robot components"):
+ICM-42688-P IMU, BMM350 magnetometer, BMP390L barometer, INA219 per-servo
+current, two PWM wing servos, ELRS override; or ``sim_board``.
 
 Frames are read and decoded in the link thread (the executor never blocks on
 the port); sensor messages are published from there at once.
@@ -59,18 +63,15 @@ under the stamp published for it; a ServoCommand whose ``source_stamp`` equals
 such a stamp records ``imu_stamp_ns,arrival_ns,sent_ns`` (the first command
 per IMU sample), appended as CSV to ``latency_log`` when set. IMU frames that
 arrived before the matched one and never got a command of their own are lost
-(overtaken): counted in ``imu_superseded`` and logged with ``sent_ns`` = -1.
+(overtaken): counted in ``latency.superseded`` and logged with ``sent_ns`` = -1.
 """
 
 from __future__ import annotations
 
-import math
 import sys
 import threading
 import time
-from collections import OrderedDict, deque
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField
@@ -78,6 +79,9 @@ from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 from airpulse_bridge.link import protocol as proto
 from airpulse_bridge.link.board_clock import BoardClock, SimBoardClock
 from airpulse_bridge.link.board_text import TextThrottle, sanitize
+from airpulse_bridge.link.latency import LatencyTracker
+from airpulse_bridge.link.servo_limits import ServoLimits
+from airpulse_bridge.link.supervision import LinkRates, LinkSupervisor
 from airpulse_bridge.link.transport import DEFAULT_BAUDRATE, Link, parse_port_url
 from airpulse_msgs.msg import LinkStatus, PowerStatus, RcStatus, ServoCommand
 from airpulse_ros import COMMAND_QOS, SENSOR_QOS, STATE_QOS, run_node
@@ -87,7 +91,8 @@ from airpulse_ros.realtime import declare_realtime, timer_callback
 from airpulse_ros.stamps import ns_to_stamp, stamp_to_ns
 
 HOST_FIRMWARE = 'airpulse-host'
-IMU_ARRIVALS_KEPT = 8192  # IMU stamps remembered for latency matching (8 s at 1 kHz)
+DIAGNOSTIC_LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
+                     'error': DiagnosticStatus.ERROR}
 
 
 def _check_port(value) -> str | None:
@@ -163,33 +168,15 @@ class BoardBridge(Node):
         self._finished = False  # close() done
         self._lock = threading.Lock()
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
-        self._start_mono = self._now_ns()
 
-        # board state (written by the link thread, read by timers)
-        self._hb_mono: int | None = None
-        self._board_hb: proto.Heartbeat | None = None
-        self._board_uptime_ms: int | None = None
-        self._connected = False
-        self._connected_mono: int | None = None  # when connected last became true
-        self._imu_mono: int | None = None        # arrival of the last valid IMU frame (this opening)
-        self._imu_missing = False
+        # board state (written by the link thread, read by timers, under self._lock)
+        self.supervisor = LinkSupervisor(self.p['connection_timeout'], self.p['imu_timeout'], self._now_ns())
         self._text = TextThrottle(self.p['text_rate'], self.p['text_burst'])
-        self._port_open = False
-        self._arm_request = False
-        self._last_servo_mono: int | None = None
         self.clock_map = SimBoardClock() if self._sim_time else BoardClock()
         self._imu_msg: Imu | None = None
         self._imu_msg_params: tuple = ()
         self.invalid_logged = 0
-
-        # latency instrumentation
-        self._imu_arrivals: OrderedDict[int, int] = OrderedDict()
-        self.latency_records: deque[tuple[int, int, int]] = deque(maxlen=100_000)
-        self.imu_superseded = 0  # IMU frames overtaken by a later one before any SERVO_CMD reflected them
-        self._latency_ns: deque[int] = deque(maxlen=10_000)
-        self._latency_file = None
-        if self.p['latency_log']:
-            self._latency_file = open(self.p['latency_log'], 'a', encoding='ascii')  # noqa: SIM115
+        self.latency = LatencyTracker(self.p['latency_log'])
 
         # publishers
         self.imu_pub = self.create_publisher(Imu, 'imu/data_raw', SENSOR_QOS)
@@ -201,18 +188,14 @@ class BoardBridge(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         self.cpg_gate = PublisherGate(self, 'servo/command', self.p['cpg_node'])
         self.foreign_servo_commands = 0
-        self.servo_pulses_clamped = 0
-        self._pulse_limits = tuple((int(math.ceil(self.p[f'servo_{side}.min_us'])),
-                                    int(math.floor(self.p[f'servo_{side}.max_us'])))
-                                   for side in ('left', 'right'))
-        for side, (lo, hi) in zip(('left', 'right'), self._pulse_limits, strict=True):
-            if lo > hi:
-                raise ParameterRangeError(self.get_name(), f'servo_{side}.min_us/max_us', (lo, hi),
-                                          'min_us <= max_us')
+        self.servo_limits = ServoLimits(*((self.p[f'servo_{side}.min_us'], self.p[f'servo_{side}.max_us'])
+                                          for side in ('left', 'right')))
+        for side, (lo, hi) in self.servo_limits.inverted():
+            raise ParameterRangeError(self.get_name(), f'servo_{side}.min_us/max_us', (lo, hi),
+                                      'min_us <= max_us')
         create_identified_subscription(self, ServoCommand, 'servo/command', self._on_servo, COMMAND_QOS)
 
-        self._prev = (time.monotonic(), 0, 0, 0)  # t, frames_rx, bytes_rx, bytes_tx
-        self._rates = (0.0, 0.0, 0.0)
+        self._rates = LinkRates(time.monotonic())
         self._last_status = 0.0
         self._make_timers()
 
@@ -250,6 +233,10 @@ class BoardBridge(Node):
                 self.p[c.name] = c.value
                 retime |= c.name in ('heartbeat_period', 'connection_timeout', 'status_period',
                                      'diagnostics_period')
+        with self._lock:   # (the callback is registered before the supervisor exists)
+            if hasattr(self, 'supervisor'):
+                self.supervisor.connection_timeout_s = self.p['connection_timeout']
+                self.supervisor.imu_timeout_s = self.p['imu_timeout']
         if retime and hasattr(self, '_hb_timer'):
             self._make_timers()
 
@@ -257,21 +244,20 @@ class BoardBridge(Node):
     def _on_open(self) -> None:
         self.clock_map.reset()
         with self._lock:
-            self._port_open = True
-            self._hb_mono = None  # connected again only on a heartbeat through this opening
-            self._imu_mono = None
+            self.supervisor.port_opened()
         self.get_logger().info(f'port {self.p["port"]} open' +
                                (f' (reconnect {self.link.reconnects})' if self.link.reconnects else ''))
 
     def _on_close(self, reason: str) -> None:
         with self._lock:
-            self._port_open = False
+            self.supervisor.port_closed()
         if not self._closed:
             self.get_logger().warning(f'port {self.p["port"]} closed: {reason}; retrying every '
                                       f'{self.p["retry_period"]} s')
-            if self._connected:
-                # at once: a simulated board that died stops the sim clock, and with it the timers
-                self._connected = False
+            # at once: a simulated board that died stops the sim clock, and with it the timers
+            with self._lock:
+                lost = self.supervisor.drop_connection()
+            if lost:
                 self.get_logger().warning('board lost: port closed')
                 self._publish_status()
 
@@ -338,11 +324,8 @@ class BoardBridge(Node):
         la.x, la.y, la.z = m.accel
         av.x, av.y, av.z = m.gyro
         with self._lock:
-            self._imu_mono = self._now_ns() if self._sim_time else arrival_mono
-            arr = self._imu_arrivals
-            arr[stamp] = arrival_mono
-            if len(arr) > IMU_ARRIVALS_KEPT:
-                arr.popitem(last=False)
+            self.supervisor.imu_in(self._now_ns() if self._sim_time else arrival_mono)
+        self.latency.imu_in(stamp, arrival_mono)
         self.imu_pub.publish(msg)
 
     def _publish_mag(self, m: proto.Mag, arrival: int) -> None:
@@ -379,25 +362,13 @@ class BoardBridge(Node):
         self.rc_pub.publish(msg)
 
     def _on_board_heartbeat(self, m: proto.Heartbeat, arrival_mono: int) -> None:
-        if m.sender != proto.SENDER_BOARD:
-            return  # our own heartbeat echoed (loop://) or a misconfigured peer
-        prev = self._board_hb
         with self._lock:
-            rebooted = self._board_uptime_ms is not None and m.uptime_ms < self._board_uptime_ms
-            self._board_uptime_ms = m.uptime_ms
-            self._board_hb = m
-            self._hb_mono = arrival_mono
-        if rebooted:
-            self.get_logger().warning(f'board rebooted (uptime {m.uptime_ms} ms)')
-        if m.protocol_version != proto.PROTOCOL_VERSION and (prev is None or prev.protocol_version
-                                                             != m.protocol_version):
-            self.get_logger().error(f'board speaks protocol {m.protocol_version}, this host '
-                                    f'{proto.PROTOCOL_VERSION}')
-        if prev is not None and m.watchdog_tripped and not prev.watchdog_tripped:
-            self.get_logger().warning('board servo watchdog tripped: wings parked')
-        if prev is not None and m.rc_override != prev.rc_override:
-            self.get_logger().warning('RC override ' + ('active: the pilot has the wings'
-                                                        if m.rc_override else 'released'))
+            news = self.supervisor.board_heartbeat_in(m, arrival_mono)
+        for level, text in news:
+            if level == 'error':
+                self.get_logger().error(text)
+            else:
+                self.get_logger().warning(text)
 
     def _log_text(self, m: proto.Text) -> None:
         if not self._text.admit(m.level, time.monotonic()):
@@ -428,15 +399,12 @@ class BoardBridge(Node):
 
     def _clamp_pulses(self, msg: ServoCommand) -> tuple[int, int]:
         """Pulses inside the calibrated servo limits, whatever the command says (counted)."""
-        out = []
-        for raw, (lo, hi) in zip(msg.pulse_us, self._pulse_limits, strict=True):
-            out.append(min(max(int(raw), lo), hi))
-        if tuple(out) != (int(msg.pulse_us[0]), int(msg.pulse_us[1])):
-            self.servo_pulses_clamped += 1
+        out, clamped = self.servo_limits.clamp(msg.pulse_us)
+        if clamped:
             self.get_logger().warning(f'servo/command pulses {list(msg.pulse_us)} us outside the calibrated '
-                                      f'limits {list(self._pulse_limits)}: clamped to {out} '
-                                      f'({self.servo_pulses_clamped} so far)', throttle_duration_sec=1.0)
-        return out[0], out[1]
+                                      f'limits {list(self.servo_limits.limits)}: clamped to {list(out)} '
+                                      f'({self.servo_limits.clamped} so far)', throttle_duration_sec=1.0)
+        return out
 
     def _on_servo(self, msg: ServoCommand, gid: bytes | None = None) -> None:
         if not self._servo_from_cpg(gid):
@@ -446,11 +414,8 @@ class BoardBridge(Node):
         except (TypeError, ValueError) as exc:
             self.get_logger().error(f'servo/command refused: {exc}')
             return
-        now = self._now_ns()
         with self._lock:
-            changed = self._arm_request != bool(msg.armed)
-            self._arm_request = bool(msg.armed)
-            self._last_servo_mono = now
+            changed = self.supervisor.servo_command_in(bool(msg.armed), self._now_ns())
         if changed:
             self._send_heartbeat()
         try:
@@ -461,81 +426,45 @@ class BoardBridge(Node):
             return
         if not self.link.send_message(cmd):
             return
-        sent = time.monotonic_ns()
-        key = stamp_to_ns(msg.source_stamp)
-        superseded = []
-        arrival = None
-        with self._lock:
-            arr = self._imu_arrivals  # in arrival order
-            if key in arr:
-                # frames that arrived before this one and never produced a SERVO_CMD: lost
-                while arrival is None:
-                    old_key, old_arrival = arr.popitem(last=False)
-                    if old_key == key:
-                        arrival = old_arrival
-                    else:
-                        superseded.append((old_key, old_arrival))
-        if arrival is not None:
-            self.imu_superseded += len(superseded)
-            self.latency_records.append((key, arrival, sent))
-            self._latency_ns.append(sent - arrival)
-            if self._latency_file is not None:
-                for old_key, old_arrival in superseded:
-                    self._latency_file.write(f'{old_key},{old_arrival},-1\n')
-                self._latency_file.write(f'{key},{arrival},{sent}\n')
+        self.latency.command_sent(stamp_to_ns(msg.source_stamp), time.monotonic_ns())
 
     def _send_heartbeat(self) -> None:
         now = self._now_ns()
-        timeout_ns = self.p['connection_timeout'] * 1e9
         with self._lock:
-            arm = (self._arm_request and self._last_servo_mono is not None
-                   and now - self._last_servo_mono <= timeout_ns)
-        uptime_ms = ((now - self._start_mono) // 1_000_000) % (1 << 32)
+            arm = self.supervisor.host_armed(now)
+        uptime_ms = self.supervisor.host_uptime_ms(now)
         self.link.send_message(proto.Heartbeat(sender=proto.SENDER_HOST, armed=arm, uptime_ms=uptime_ms,
                                                firmware_version=HOST_FIRMWARE))
 
     def heartbeat_age(self) -> float:
         """Seconds since the last board heartbeat; inf if none."""
-        hb = self._hb_mono
-        return math.inf if hb is None else (self._now_ns() - hb) / 1e9
+        return self.supervisor.heartbeat_age(self._now_ns())
 
     def imu_age(self) -> float:
         """Seconds since the last valid IMU frame on this opening of the port; inf if none."""
-        t = self._imu_mono
-        return math.inf if t is None else (self._now_ns() - t) / 1e9
-
-    def _imu_silent_for(self, now_ns: int) -> float:
-        """Seconds without a valid IMU frame while connected (from the later of connection and last frame)."""
-        since = max(t for t in (self._connected_mono, self._imu_mono, 0) if t is not None)
-        return (now_ns - since) / 1e9
+        return self.supervisor.imu_age(self._now_ns())
 
     def _watch(self) -> None:
-        age = self.heartbeat_age()
-        connected = self._port_open and age <= self.p['connection_timeout']
-        changed = connected != self._connected
-        self._connected = connected
-        now_ns = self._now_ns()
-        if changed:
-            if connected:
-                self._connected_mono = now_ns
-                hb = self._board_hb
+        with self._lock:
+            w = self.supervisor.watch(self._now_ns())
+            hb = self.supervisor.board_heartbeat
+            port_open = self.supervisor.port_open
+        if w.connection_changed:
+            if w.connected:
                 self.get_logger().info(f'board connected: protocol {hb.protocol_version}, '
                                        f'firmware {hb.firmware_version!r}')
             else:
-                why = 'port closed' if not self._port_open else f'no heartbeat for {age:.2f} s'
+                why = 'port closed' if not port_open else f'no heartbeat for {w.heartbeat_age_s:.2f} s'
                 self.get_logger().warning(f'board lost: {why}')
-        silent = self._imu_silent_for(now_ns) if connected else 0.0
-        missing = connected and silent > self.p['imu_timeout']
-        if missing != self._imu_missing:
-            self._imu_missing = missing
-            changed = True
-            if missing:
-                self.get_logger().warning(f'board connected but no valid IMU frame for {silent:.2f} s '
-                                          f'(imu_timeout {self.p["imu_timeout"]} s): arming refused')
-            elif connected:
+        if w.imu_changed:
+            if w.imu_missing:
+                self.get_logger().warning(f'board connected but no valid IMU frame for '
+                                          f'{w.imu_silent_s:.2f} s (imu_timeout {self.p["imu_timeout"]} s): '
+                                          'arming refused')
+            elif w.connected:
                 self.get_logger().info('board IMU frames again')
         now = time.monotonic()
-        if changed or now - self._last_status >= self.p['status_period']:
+        if w.connection_changed or w.imu_changed or now - self._last_status >= self.p['status_period']:
             self._publish_status()
 
     def _publish_status(self) -> None:
@@ -545,16 +474,13 @@ class BoardBridge(Node):
         frames_rx = st.frames
         bytes_rx = link.bytes_rx if link else 0
         bytes_tx = link.bytes_tx if link else 0
-        t0, f0, r0, x0 = self._prev
-        dt = now - t0
-        if dt >= 0.5 * self.p['status_period']:
-            self._rates = ((frames_rx - f0) / dt, (bytes_rx - r0) / dt, (bytes_tx - x0) / dt)
-            self._prev = (now, frames_rx, bytes_rx, bytes_tx)
+        rates = self._rates.update(now, frames_rx, bytes_rx, bytes_tx, self.p['status_period'])
         self._last_status = now
+        sup = self.supervisor
         msg = LinkStatus()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.header.frame_id = self.p['board_frame_id']
-        msg.connected = self._connected
+        msg.connected = sup.connected
         msg.port = self.p['port']
         msg.reconnects = link.reconnects if link else 0
         msg.frames_rx = frames_rx
@@ -566,45 +492,32 @@ class BoardBridge(Node):
         msg.dropped_sequence = st.dropped_sequence
         msg.bytes_rx = bytes_rx
         msg.bytes_tx = bytes_tx
-        msg.rx_frame_rate, msg.rx_byte_rate, msg.tx_byte_rate = self._rates
+        msg.rx_frame_rate, msg.rx_byte_rate, msg.tx_byte_rate = rates
         msg.heartbeat_age = self.heartbeat_age()
-        hb = self._board_hb
+        hb = sup.board_heartbeat
         if hb is not None:
             msg.protocol_version = hb.protocol_version
             msg.firmware_version = hb.firmware_version
             msg.board_armed = hb.armed
             msg.watchdog_tripped = hb.watchdog_tripped
         msg.imu_age = self.imu_age()
-        msg.imu_missing = self._imu_missing
+        msg.imu_missing = sup.imu_missing
         msg.text_suppressed = self._text.suppressed_total
         self.link_pub.publish(msg)
 
-    def latency_percentiles(self) -> tuple[float, float, int]:
-        """(p50, p99) of IMU arrival -> SERVO_CMD sent [s] over the recent samples, and their count."""
-        lat = np.fromiter(self._latency_ns, dtype=np.int64) if self._latency_ns else None
-        if lat is None:
-            return math.nan, math.nan, 0
-        p50, p99 = np.percentile(lat, [50, 99]) / 1e9
-        return float(p50), float(p99), len(lat)
-
     def _publish_diagnostics(self) -> None:
         st = self.link.decoder.stats
-        p50, p99, n = self.latency_percentiles()
+        p50, p99, n = self.latency.percentiles()
+        sup = self.supervisor
         s = DiagnosticStatus()
         s.name = 'board_bridge: link'
         s.hardware_id = self.p['port']
-        if self._connected and self._imu_missing:
-            s.level, s.message = DiagnosticStatus.WARN, 'connected, no IMU frames'
-        elif self._connected:
-            s.level, s.message = DiagnosticStatus.OK, 'connected'
-        elif self._port_open:
-            s.level, s.message = DiagnosticStatus.WARN, 'port open, no board heartbeat'
-        else:
-            s.level, s.message = DiagnosticStatus.ERROR, f'port not open: {self.link.last_error}'
+        level, s.message = sup.state(str(self.link.last_error))
+        s.level = DIAGNOSTIC_LEVELS[level]
         values = {
-            'connected': self._connected, 'port_open': self._port_open,
+            'connected': sup.connected, 'port_open': sup.port_open,
             'heartbeat_age_s': f'{self.heartbeat_age():.3f}', 'reconnects': self.link.reconnects,
-            'imu_age_s': f'{self.imu_age():.3f}', 'imu_missing': self._imu_missing,
+            'imu_age_s': f'{self.imu_age():.3f}', 'imu_missing': sup.imu_missing,
             'text_suppressed': self._text.suppressed_total,
             'frames_rx': st.frames, 'frames_tx': self.link.frames_tx, 'tx_errors': self.link.tx_errors,
             'crc_errors': st.crc_errors, 'cobs_errors': st.cobs_errors, 'length_errors': st.length_errors,
@@ -621,8 +534,7 @@ class BoardBridge(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [s]
         self.diag_pub.publish(arr)
-        if self._latency_file is not None:
-            self._latency_file.flush()
+        self.latency.flush()
         if st.invalid_values > self.invalid_logged:
             self.get_logger().warning(f'{st.invalid_values - self.invalid_logged} board frames with invalid '
                                       'values dropped (NaN/inf, beyond the sensor range, flag out of range)')
@@ -640,11 +552,8 @@ class BoardBridge(Node):
             return
         self._finished = self._closed = True
         self.link.stop()
-        if self._latency_file is not None:
-            self._latency_file.flush()
-            self._latency_file.close()
-            self._latency_file = None
-        p50, p99, n = self.latency_percentiles()
+        self.latency.close()
+        p50, p99, n = self.latency.percentiles()
         if n:
             self.get_logger().info(f'IMU arrival -> SERVO_CMD sent: p50 {p50 * 1e3:.3f} ms, '
                                    f'p99 {p99 * 1e3:.3f} ms over {n} samples')
