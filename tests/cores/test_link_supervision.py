@@ -82,7 +82,8 @@ def test_heartbeat_news_reboot_protocol_watchdog_override_and_not_our_echo():
     assert sup.board_heartbeat_in(board_hb(uptime_ms=20, watchdog_tripped=True, rc_override=True), 2) == []
     news = sup.board_heartbeat_in(board_hb(uptime_ms=30, protocol_version=proto.PROTOCOL_VERSION + 1), 3)
     assert news[0][0] == 'error' and 'protocol' in news[0][1] and 'released' in news[1][1]
-    assert sup.board_heartbeat_in(board_hb(uptime_ms=40, protocol_version=proto.PROTOCOL_VERSION + 1), 4) == []
+    same = board_hb(uptime_ms=40, protocol_version=proto.PROTOCOL_VERSION + 1)
+    assert sup.board_heartbeat_in(same, 4) == []               # said once per version
 
 
 def test_the_host_arm_request_holds_while_armed_commands_keep_coming():
