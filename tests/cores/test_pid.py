@@ -205,3 +205,19 @@ def test_invalid_gains_rejected():
         PidGains(-1.0, 0.0, 0.0)
     with pytest.raises(ValueError, match='ki'):
         PidGains(0.0, math.nan, 0.0)
+
+
+def test_integral_limit_bounds_the_integral_term_and_leaves_an_error():
+    """The real trial's board clamps its integral term (docs/twin.md): with a bound below the
+    command the plant needs, a steady error remains and the term sits at the bound."""
+    need = 10 * DEG                                   # steady command the disturbance asks for
+    free = Pid(OFFSET_PITCH)
+    simulate(free, lambda t: 0.0, 30.0, disturbance=lambda t: -need)
+    assert free.i_term == pytest.approx(need, rel=0.02)
+    bounded = Pid(OFFSET_PITCH, integral_limit=1.35 * DEG)
+    _, xs, _ = simulate(bounded, lambda t: 0.0, 30.0, disturbance=lambda t: -need)
+    assert bounded.i_term == pytest.approx(1.35 * DEG)
+    # x = gain (u - need), u = Kp (-x) + i  =>  x = (i - need) / (1 + Kp)
+    assert xs[-1] == pytest.approx((1.35 * DEG - need) / 1.6, rel=0.02)
+    with pytest.raises(ValueError, match='integral_limit'):
+        Pid(OFFSET_PITCH, integral_limit=0.0)

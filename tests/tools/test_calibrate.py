@@ -29,6 +29,9 @@ def test_parameters_are_named_bounded_and_mapped_onto_the_plant():
     assert q.rot_damping == (base.rot_damping[0], 6e-3, base.rot_damping[2]) and q.servo_tau == 0.02
     assert q.ac[0] == pytest.approx(base.ac[0] - 0.01) and q.imu_offset == (-0.02, 0.0, 0.0)
     assert twin.BY_NAME['cg_offset_x'].default(q) == pytest.approx(0.01)
+    z = twin.plant_params({'cg_offset_z': -0.01})                  # CG lower: the support further above it
+    assert z.ac[2] == pytest.approx(base.ac[2] + 0.01)
+    assert z.drag_point[2] == pytest.approx(base.drag_point[2] + 0.01)
     with pytest.raises(ValueError, match='servo_tau'):
         twin.plant_params({'servo_tau': 1.0})
     with pytest.raises(ValueError, match='unknown parameter'):
@@ -101,3 +104,28 @@ def test_calibrate_command_refuses_bad_options(capsys):
     assert 'wing_colour' in capsys.readouterr().err
     assert cal.main([str(FLIGHT_LOG), '--split', '0.99']) == 2
     assert '--split' in capsys.readouterr().err
+
+
+def test_onboard_pid_fit_recovers_a_known_clamped_controller():
+    """A command made by a PID with a clamped integral term (derivative on the error) from a
+    step-and-noise error: the fit finds gains, bound and bias again."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 16.0, 0.01)
+    noise = np.convolve(rng.normal(0, 1.5, len(t)), np.ones(20) / 20, 'same')
+    e = np.where((t % 6.0) < 3.0, -4.0, 5.0) + noise
+    truth = (0.61, 0.45, 0.04, 1.35, -0.2)
+    u = cal._onboard_command(truth, e, 0.01, 15.0)
+    pid = cal.fit_onboard_pid(e, u, 0.01)
+    assert (pid.kp, pid.ki, pid.kd) == pytest.approx(truth[:3], rel=0.05)
+    assert pid.integral_limit_deg == pytest.approx(1.35, rel=0.05)
+    assert pid.bias_deg == pytest.approx(-0.2, abs=0.05)
+    assert pid.rms_deg < 0.01 and pid.named['rms_deg'] > 0.1      # the named gains 0.6/0.55/0.05 do not
+
+
+def test_the_example_trial_board_clamps_its_integral_term():
+    """Measured on the shipped trial: Kp/Ki/Kd 0.61/0.45/0.038 (the paper's appendix 0.6/0.45/0.05,
+    not the file name's Ki 0.55), |Ki int e| <= 1.35 deg, residual 1.09 of a 4.70 deg command."""
+    pid = cal.identify_onboard_pid(FLIGHT_LOG)
+    assert pid.kp == pytest.approx(0.6, abs=0.05) and pid.ki == pytest.approx(0.45, abs=0.08)
+    assert 0.02 < pid.kd < 0.06 and 1.0 < pid.integral_limit_deg < 1.8
+    assert pid.rms_deg < 0.3 * pid.command_std_deg and pid.rms_deg < pid.named['rms_deg']

@@ -7,6 +7,7 @@ Paper, Results "Demonstration of undulatory free flight with attitude tracking":
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from airpulse_controller.allocation import AllocationConfig, Allocator, Channel, WingCommand
@@ -32,9 +33,10 @@ class AttitudeControlLaw:
 
     def __init__(self, pitch_gains: PidGains, yaw_gains: PidGains,
                  allocation: AllocationConfig | None = None, derivative_cutoff_hz: float = 2.0,
-                 max_dt: float = 0.2):
+                 max_dt: float = 0.2, pitch_integral_limit: float = math.inf):
         self.allocator = Allocator(allocation)
-        self.pitch = Pid(pitch_gains, derivative_cutoff_hz, wrap=False, max_dt=max_dt)
+        self.pitch = Pid(pitch_gains, derivative_cutoff_hz, wrap=False, max_dt=max_dt,
+                         integral_limit=pitch_integral_limit)
         self.yaw = Pid(yaw_gains, derivative_cutoff_hz, wrap=True, max_dt=max_dt)
         self._last_nu = (0.0, 0.0)
 

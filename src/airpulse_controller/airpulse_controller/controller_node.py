@@ -126,6 +126,12 @@ def combination_problem(p: dict) -> tuple[str, object, str] | None:
     return None
 
 
+def _integral_limit(p: dict) -> float:
+    """The pitch integral-term bound [rad] of ``pitch_integral_limit_deg`` (0: unlimited)."""
+    v = float(p['pitch_integral_limit_deg'])
+    return math.radians(v) if v > 0.0 else math.inf
+
+
 def _sign_param(name: str, default: int, what: str) -> Param:
     return Param(name, default, f'sign g of {what} (+1/-1, paper Eq. pid_control_allocation)',
                  choices=(1, -1), read_only=True)
@@ -143,6 +149,8 @@ def parameter_table(channel: str) -> list[Param]:
     return gains + [
         Param('derivative_cutoff_hz', 2.0, 'low-pass cutoff of the measured rate in the D term [Hz]',
               low=0.1, high=50.0),
+        Param('pitch_integral_limit_deg', 0.0, '|pitch integral term| bound [deg of nu] (0: only the '
+              'allocation bounds; the real trial\'s board: 1.35, docs/twin.md)', low=0.0, high=30.0),
         Param('pitch_feedback', 'pitch_slow', 'pitch feedback field of AttitudeEstimate',
               choices=('pitch_slow', 'pitch'), read_only=True),
         # bounds u_min/u_max (symmetric) and per-wing limits
@@ -266,7 +274,8 @@ class AttitudeControllerNode(Node):
         self.add_post_set_parameters_callback(self._apply)
 
         self.law = AttitudeControlLaw(_gains(self.p, 'pitch'), _gains(self.p, 'yaw'), allocation,
-                                      derivative_cutoff_hz=self.p['derivative_cutoff_hz'])
+                                      derivative_cutoff_hz=self.p['derivative_cutoff_hz'],
+                                      pitch_integral_limit=_integral_limit(self.p))
         self.topic_reference = TopicReference(self._fixed().at(0.0))
         freshness = FreshnessConfig.from_seconds(
             self.p['estimate_timeout'], self.p['stamp_future_tolerance'], self.p['arm_fresh_estimates'])
@@ -325,6 +334,8 @@ class AttitudeControllerNode(Node):
         if 'derivative_cutoff_hz' in names:
             self.law.pitch.derivative_cutoff_hz = self.law.yaw.derivative_cutoff_hz = \
                 self.p['derivative_cutoff_hz']
+        if 'pitch_integral_limit_deg' in names:
+            self.law.pitch.integral_limit = _integral_limit(self.p)
         if names & set(ALLOCATION_NAMES):
             self.law.allocator.config = build_allocation(self.p, self.channel)
         if names & set(REFERENCE_NAMES):

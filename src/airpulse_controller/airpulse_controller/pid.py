@@ -18,7 +18,10 @@ paper's control law at steady state):
 - Anti-windup by conditional integration: the integrator does not integrate
   while the allocated command is saturated in the direction the error would
   push it (the allocation's limits are handed to :meth:`Pid.update` mapped into
-  nu-space). The integral term is also kept inside those limits.
+  nu-space). The integral term is also kept inside those limits, and inside
+  +-``integral_limit`` when one is given: the board of the paper's flights
+  clamps its integral term to about +-1.35 deg of stroke offset (identified
+  from the real trial's logged command, docs/twin.md "The onboard controller").
 - Yaw: the error is wrapped to (-pi, pi] and the measurement difference used
   for the derivative is wrapped too (:func:`wrap_pi`).
 - The integrator stores the integral *term* ``Ki int e``, so a change of Ki
@@ -84,9 +87,12 @@ class Pid:
     """
 
     def __init__(self, gains: PidGains, derivative_cutoff_hz: float = 2.0, wrap: bool = False,
-                 max_dt: float = 0.2):
+                 max_dt: float = 0.2, integral_limit: float = math.inf):
         if not (math.isfinite(derivative_cutoff_hz) and derivative_cutoff_hz > 0.0):
             raise ValueError(f'derivative_cutoff_hz = {derivative_cutoff_hz!r} must be > 0')
+        if math.isnan(integral_limit) or integral_limit <= 0.0:
+            raise ValueError(f'integral_limit = {integral_limit!r} must be > 0 (inf: unlimited)')
+        self.integral_limit = float(integral_limit)
         if not (math.isfinite(max_dt) and max_dt > 0.0):
             raise ValueError(f'max_dt = {max_dt!r} must be > 0')
         self._gains = gains
@@ -212,7 +218,8 @@ class Pid:
                 i_term = candidate
                 integrating = True
         if g.ki > 0.0:
-            i_term = min(max(i_term, lo), hi)   # integral term alone never beyond the bounds
+            # the integral term alone never beyond the bounds, nor beyond +-integral_limit
+            i_term = min(max(i_term, lo, -self.integral_limit), hi, self.integral_limit)
         else:
             i_term = 0.0
         self._i_term = i_term

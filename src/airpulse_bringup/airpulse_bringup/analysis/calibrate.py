@@ -35,13 +35,95 @@ from airpulse_bringup.analysis.errors import AnalysisError
 from airpulse_bringup.analysis.twin import BY_NAME, fly
 from airpulse_bringup.flight.replay import reference_from_log
 
-__all__ = ['Trial', 'evaluate', 'calibrate', 'main']
+__all__ = ['OnboardPid', 'Trial', 'calibrate', 'evaluate', 'fit_onboard_pid', 'identify_onboard_pid', 'main']
 
 # the plant's parameters (PlantParams: what the simulated board flies); the sensor's mounting
 # and bias (imu_mount_pitch_deg, accel_bias_x) are fitted on request (--params), the twin only
 DEFAULT_PARAMS = ('eff_pitch_offset', 'rot_damping_pitch', 'servo_tau', 'servo_rate_max', 'cg_offset_x',
                   'hinge_aero_coeff', 'imu_offset_x', 'imu_offset_z')
 PITCH_WEIGHT = 3.0     # the slow-pitch fit against the four body-motion terms
+
+
+@dataclass
+class OnboardPid:
+    """The board's pitch PID as its logged command shows it (:func:`identify_onboard_pid`)."""
+
+    kp: float
+    ki: float
+    kd: float
+    integral_limit_deg: float     # |Ki int e| bound [deg of stroke offset]
+    bias_deg: float               # constant command offset [deg]
+    rms_deg: float                # residual of the logged command [deg]
+    command_std_deg: float        # spread of the logged command [deg]
+    named: dict                   # the same fit with the trial's named gains (file name): limit, rms
+
+    @property
+    def gains(self) -> tuple[float, float, float]:
+        return (self.kp, self.ki, self.kd)
+
+
+def _onboard_command(x, e, dt, limit_out):
+    """Offset command [deg] of a PID on the error e [deg] (derivative on e), integral term clamped."""
+    kp, ki, kd, lim, bias = x
+    i_term = 0.0
+    out = np.empty(len(e))
+    prev = e[0]
+    for k, ek in enumerate(e):
+        i_term = min(lim, max(-lim, i_term + ki * ek * dt))
+        out[k] = kp * ek + kd * (ek - prev) / dt + i_term + bias
+        prev = ek
+    return np.clip(out, -limit_out, limit_out)
+
+
+def identify_onboard_pid(path, named_gains=(0.6, 0.55, 0.05), lead_s: float = 3.0) -> OnboardPid | None:
+    """The real board's pitch controller from a legacy log's command (docs/twin.md).
+
+    The authors' board logs its stroke-offset command (``Pitch_offset``) beside its reference
+    (``Target_pitch``) and feedback (``LRS_pitch``), all in degrees, from before the flight
+    (the controller runs while the robot is in the hand). The paper's PID (Eq.
+    ``pid_virtual_modulation``) with the derivative on the error and the integral term clamped
+    to +-L, ``u = clip(Kp e + Kd de/dt + clamp(Ki int e, L) + b, +-15 deg)``, is fitted to the
+    command by least squares (``scipy.optimize.least_squares``) over the flight and the
+    ``lead_s`` before it. None for a bag (our own controller's parameters are in the bag) or a
+    log without the command.
+    """
+    from airpulse_bringup.analysis.flightlog import open_log
+    from airpulse_bringup.analysis.legacy_log import LegacyLog
+
+    log = open_log(path, ('status',))
+    if not isinstance(log, LegacyLog) or 'Pitch_offset' not in log.names:
+        return None
+    return onboard_pid_of(log, reference_from_log(path), named_gains, lead_s)
+
+
+def onboard_pid_of(log, ref, named_gains=(0.6, 0.55, 0.05), lead_s: float = 3.0) -> OnboardPid:
+    """:func:`identify_onboard_pid` of an open legacy log and its replay reference."""
+    tc, u = log.signal('Pitch_offset')
+    tr, r = log.signal('Target_pitch')
+    ts, y = log.signal('LRS_pitch')
+    t = np.arange(ref.flight_start_s - lead_s, ref.flight_start_s + ref.duration_s, 0.01)
+    return fit_onboard_pid(np.interp(t, tr, r) - np.interp(t, ts, y), np.interp(t, tc, u), 0.01, named_gains)
+
+
+def fit_onboard_pid(e, u, dt: float, named_gains=(0.6, 0.55, 0.05)) -> OnboardPid:
+    """Least-squares fit of :func:`identify_onboard_pid`'s controller to the error ``e`` and
+    command ``u`` [deg] on a grid of ``dt``; also the integral bound and bias with ``named_gains``."""
+    from scipy.optimize import least_squares
+
+    e, u = np.asarray(e, float), np.asarray(u, float)
+    limit_out = float(np.max(np.abs(u)))
+
+    def fit(x0, lo, hi, fixed=()):
+        def res(x):
+            return _onboard_command(list(fixed) + list(x), e, dt, limit_out) - u
+        r = least_squares(res, x0, bounds=(lo, hi))
+        return r.x, float(np.sqrt(np.mean(r.fun ** 2)))
+
+    x, rms = fit([0.6, 0.45, 0.05, 2.0, 0.0], [0, 0, 0, 0.01, -10], [3, 3, 0.5, 15, 10])
+    xn, rms_n = fit([2.0, 0.0], [0.01, -10], [15, 10], fixed=named_gains)
+    return OnboardPid(*(float(v) for v in x), rms, float(np.std(u)),
+                      {'gains': list(named_gains), 'integral_limit_deg': float(xn[0]),
+                       'bias_deg': float(xn[1]), 'rms_deg': rms_n})
 
 
 @dataclass
@@ -104,12 +186,13 @@ def cost_of(s: dict) -> float:
     return PITCH_WEIGHT * (1.0 - fit / 100.0) + body / 4.0
 
 
-def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gains) -> dict:
+def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gains,
+             integral_limit_deg: float = 0.0) -> dict:
     """Fly every trial with ``values``; the fit part's and held-out part's numbers per trial."""
     out = []
     for tr in trials:
         f = fly(tr.reference, tr.duration_s, channel=channel, gains=gains, values=values,
-                initial_pitch_deg=tr.initial_pitch_deg)
+                initial_pitch_deg=tr.initial_pitch_deg, integral_limit_deg=integral_limit_deg)
         cut = split * tr.duration_s
         out.append({'log': tr.source, 'fit_part': _part_stats(tr, f, 0.0, cut),
                     'held_out': _part_stats(tr, f, cut, tr.duration_s + 1.0),
@@ -118,7 +201,8 @@ def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gain
 
 
 def calibrate(trials: list[Trial], names=DEFAULT_PARAMS, split: float = 0.6, channel: str = 'offset',
-              gains=(0.6, 0.45, 0.05), max_evals: int = 150, progress=None) -> dict:
+              gains=(0.6, 0.45, 0.05), max_evals: int = 150, progress=None,
+              integral_limit_deg: float = 0.0) -> dict:
     """Bounded Powell over the normalised parameters ``names``; returns values and both evaluations."""
     from scipy.optimize import minimize
 
@@ -135,19 +219,39 @@ def calibrate(trials: list[Trial], names=DEFAULT_PARAMS, split: float = 0.6, cha
 
     def objective(x):
         evals[0] += 1
-        j = evaluate(trials, values_of(x), split, channel, gains)['cost']
+        j = evaluate(trials, values_of(x), split, channel, gains, integral_limit_deg)['cost']
         if j < best[0]:
             best[0], best[1] = j, np.array(x)
         if progress:
             progress(evals[0], j, best[0])
         return j
 
-    before = evaluate(trials, {}, split, channel, gains)
+    before = evaluate(trials, {}, split, channel, gains, integral_limit_deg)
     minimize(objective, x0, method='Powell', bounds=[(0.0, 1.0)] * len(specs),
              options={'maxfev': int(max_evals), 'xtol': 1e-3, 'ftol': 1e-4})
     values = values_of(best[1])
-    after = evaluate(trials, values, split, channel, gains)
+    after = evaluate(trials, values, split, channel, gains, integral_limit_deg)
     return {'values': values, 'before': before, 'after': after, 'evaluations': evals[0]}
+
+
+def closed_loop_models(trial: Trial, flight, orders=((3, 2),)) -> dict:
+    """``airpulse identify`` (reference -> slow pitch, same grid, interval and orders) of the twin's
+    flight and of the real one, with the ratio of their dominant (slowest stable) poles."""
+    from airpulse_bringup.analysis import identify as ident
+
+    n = min(len(trial.t), len(flight.t))
+    ref = np.degrees([trial.reference(t) for t in trial.t[:n]])
+    out: dict = {}
+    for who, y in (('sim', np.degrees(flight.pitch_slow[:n])), ('real', trial.slow_real_deg[:n])):
+        b = ident.identify(ref, y, 0.01, orders=orders, max_delay=30, delays_per_order=1).best
+        poles = [complex(p) for p in b.model.poles]
+        slow = [p.real for p in poles if p.real < 0]
+        out[who] = {'fit_pct': float(b.fit_pct), 'stable': bool(b.model.stable),
+                    'poles': [[round(p.real, 4), round(p.imag, 4)] for p in poles],
+                    'dominant_pole': float(max(slow)) if slow else None}
+    ds, dr = out['sim']['dominant_pole'], out['real']['dominant_pole']
+    out['dominant_pole_ratio'] = float(ds / dr) if ds and dr else None
+    return out
 
 
 def _strip(ev: dict) -> dict:
@@ -155,9 +259,13 @@ def _strip(ev: dict) -> dict:
                                            for t in ev['trials']]}
 
 
-def params_document(result: dict, logs, channel, gains, split) -> dict:
-    doc = {'source_logs': [str(p) for p in logs], 'channel': channel, 'gains': list(gains),
-           'split': split, 'evaluations': result['evaluations'], 'parameters': {}}
+def params_document(result: dict, logs, channel, gains, split, integral_limit_deg: float = 0.0,
+                    onboard: dict | None = None) -> dict:
+    doc = {'source_logs': [str(p) for p in logs], 'channel': channel, 'gains': [float(g) for g in gains],
+           'integral_limit_deg': float(integral_limit_deg), 'split': split,
+           'evaluations': result['evaluations'], 'parameters': {}}
+    if onboard:
+        doc['onboard_controller'] = onboard
     for name, v in result['values'].items():
         s = BY_NAME[name]
         doc['parameters'][name] = {'value': v, 'default': s.default(None), 'bounds': [s.low, s.high],
@@ -173,6 +281,10 @@ def _line(tag: str, s: dict) -> str:
             f'fwd {fw[0]:+.2f} g (real {fw[1]:+.2f})  power {pw[0]:.2f} W (real {pw[1]:.2f})')
 
 
+def _num(v, f='.2f') -> str:
+    return '-' if v is None else format(v, f)
+
+
 def format_result(doc: dict) -> str:
     lines = ['parameters (value; default; bounds):']
     for name, p in doc['parameters'].items():
@@ -184,10 +296,18 @@ def format_result(doc: dict) -> str:
             lines.append(f'  {t["log"]}')
             lines.append(_line('fit part', t['fit_part']))
             lines.append(_line('held out', t['held_out']))
+            m = t.get('identified')
+            if m:
+                lines.append(f'    identify (3 poles / 2 zeros, whole flight): dominant pole sim '
+                             f'{_num(m["sim"]["dominant_pole"], ".3f")} (stable {m["sim"]["stable"]}), real '
+                             f'{_num(m["real"]["dominant_pole"], ".3f")}: '
+                             f'ratio {_num(m["dominant_pole_ratio"])}')
     return '\n'.join(lines)
 
 
 def _parse_gains(text: str):
+    if text == 'log':
+        return text
     parts = [float(v) for v in text.split(',')]
     if len(parts) != 3 or not all(math.isfinite(v) and v >= 0 for v in parts):
         raise argparse.ArgumentTypeError(f'gains {text!r}: expected KP,KI,KD (three numbers >= 0)')
@@ -200,8 +320,11 @@ def main(argv: list[str] | None = None) -> int:
                                              'closed-loop replay (the in-process twin).')
     ap.add_argument('logs', nargs='+', help='real flights (legacy CSV or bag)')
     ap.add_argument('--channel', choices=('offset', 'star'), default='offset', help='the trials\' channel')
-    ap.add_argument('--gains', type=_parse_gains, default=(0.6, 0.55, 0.05),
-                    help='the trials\' pitch PID KP,KI,KD (default 0.6,0.55,0.05: pitch_offset_trial2)')
+    ap.add_argument('--gains', type=_parse_gains, default='log',
+                    help="the trials' pitch PID KP,KI,KD, or log (default): identified from the first "
+                         "log's logged command (legacy Pitch_offset), with its integral-term bound")
+    ap.add_argument('--integral-limit-deg', default='log',
+                    help='|Ki int e| bound of the replayed controller [deg] (0: none), or log (default)')
     ap.add_argument('--params', default=','.join(DEFAULT_PARAMS),
                     help=f'parameters to fit, comma separated (known: {", ".join(BY_NAME)})')
     ap.add_argument('--split', type=float, default=0.6, help='fit part = this fraction of each flight (0.6)')
@@ -223,6 +346,32 @@ def main(argv: list[str] | None = None) -> int:
     except AnalysisError as exc:
         print(f'airpulse calibrate: {exc}', file=sys.stderr)
         return 2
+    gains, limit, onboard = args.gains, args.integral_limit_deg, None
+    if 'log' in (gains, limit):
+        pid = identify_onboard_pid(args.logs[0])
+        if pid is None:
+            print(f'airpulse calibrate: {args.logs[0]} has no logged pitch command to identify the board\'s '
+                  'controller from: give --gains KP,KI,KD and --integral-limit-deg', file=sys.stderr)
+            return 2
+        onboard = {'gains': [round(v, 4) for v in pid.gains],
+                   'integral_limit_deg': round(pid.integral_limit_deg, 3),
+                   'bias_deg': round(pid.bias_deg, 3), 'rms_deg': round(pid.rms_deg, 3),
+                   'command_std_deg': round(pid.command_std_deg, 3), 'named_gains_fit': pid.named}
+        print(f'onboard pitch controller of {args.logs[0]} (from its logged command): Kp/Ki/Kd '
+              f'{pid.kp:.3f}/{pid.ki:.3f}/{pid.kd:.3f}, |Ki int e| <= {pid.integral_limit_deg:.2f} deg, '
+              f'bias {pid.bias_deg:+.2f} deg; residual {pid.rms_deg:.2f} deg of a '
+              f'{pid.command_std_deg:.2f} deg command (gains '
+              f'{"/".join(f"{g:g}" for g in pid.named["gains"])}: {pid.named["rms_deg"]:.2f} deg)')
+        gains = pid.gains if gains == 'log' else gains
+        limit = pid.integral_limit_deg if limit == 'log' else limit
+    try:
+        limit = float(limit)
+        if not (math.isfinite(limit) and limit >= 0.0):
+            raise ValueError
+    except ValueError:
+        print(f'airpulse calibrate: --integral-limit-deg {args.integral_limit_deg!r}: expected a number >= 0 '
+              'or log', file=sys.stderr)
+        return 2
     t0 = time.monotonic()
 
     def progress(k, j, best):
@@ -230,8 +379,11 @@ def main(argv: list[str] | None = None) -> int:
             elapsed = time.monotonic() - t0
             print(f'  {k} evaluations, J {j:.3f} (best {best:.3f}), {elapsed:.0f} s', flush=True)
 
-    result = calibrate(trials, names, args.split, args.channel, args.gains, args.max_evals, progress)
-    doc = params_document(result, args.logs, args.channel, args.gains, args.split)
+    result = calibrate(trials, names, args.split, args.channel, gains, args.max_evals, progress, limit)
+    doc = params_document(result, args.logs, args.channel, gains, args.split, limit, onboard)
+    for stage in ('before', 'after'):
+        for t, tr in zip(doc[stage]['trials'], trials, strict=True):
+            t['identified'] = closed_loop_models(tr, result[stage]['trials'][trials.index(tr)]['_flight'])
     print(format_result(doc))
     import yaml
 

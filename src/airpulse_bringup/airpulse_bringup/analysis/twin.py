@@ -57,6 +57,8 @@ PARAMETERS: tuple[Parameter, ...] = (
               8.0, 40.0),
     Parameter('cg_offset_x', 'CG ahead of its tabulated position, relative to the support point [m] '
               '(+-20 mm: battery and board placement)', -0.02, 0.02),
+    Parameter('cg_offset_z', 'CG above its tabulated position, relative to the support point [m] '
+              '(+-15 mm: battery and board height; sets the pendulum stiffness m g h)', -0.015, 0.015),
     Parameter('hinge_aero_coeff', 'aerodynamic hinge moment k phi\'|phi\'| of the servo load [N m s^2]',
               0.4e-4, 3.0e-4),
     Parameter('imu_offset_x', 'IMU ahead of the inertia table\'s origin [m] (board placement: +-30 mm)',
@@ -64,18 +66,22 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter('imu_offset_z', 'IMU above the inertia table\'s origin [m] (+-30 mm)', -0.03, 0.03),
     Parameter('imu_mount_pitch_deg', 'IMU board pitched on the body about y [deg] (mounting)', -10.0, 10.0),
     Parameter('accel_bias_x', 'accelerometer x offset [m/s^2] (ICM-42688-P: +-50 mg)', -0.5, 0.5),
+    Parameter('release_delay_s', 'the hand lets go this long after the first flapping pulse [s] '
+              '(the replay\'s alignment, not the plant)', 0.0, 0.5),
 )
 BY_NAME = {p.name: p for p in PARAMETERS}
-_SENSOR = ('imu_mount_pitch_deg', 'accel_bias_x')
+_SENSOR = ('imu_mount_pitch_deg', 'accel_bias_x', 'release_delay_s')
+_SENSOR_DEFAULTS = {'release_delay_s': 0.5}
 
 
 def _get(p: PlantParams | None, name: str) -> float:
     if name in _SENSOR:
-        return 0.0
+        return _SENSOR_DEFAULTS.get(name, 0.0)
     p = p or PlantParams()
     return {'eff_pitch_offset': p.effectiveness[0], 'eff_pitch_star': p.effectiveness[1],
             'rot_damping_pitch': p.rot_damping[1], 'servo_tau': p.servo_tau,
             'servo_rate_max': p.servo_rate_max, 'cg_offset_x': -p.ac[0] + PlantParams().ac[0],
+            'cg_offset_z': -p.ac[2] + PlantParams().ac[2],
             'hinge_aero_coeff': p.hinge_aero_coeff, 'imu_offset_x': p.imu_offset[0],
             'imu_offset_z': p.imu_offset[2]}[name]
 
@@ -108,10 +114,11 @@ def plant_params(values: dict[str, float], base: PlantParams | None = None) -> P
     if 'imu_offset_x' in values or 'imu_offset_z' in values:
         kw['imu_offset'] = (float(values.get('imu_offset_x', p.imu_offset[0])), p.imu_offset[1],
                             float(values.get('imu_offset_z', p.imu_offset[2])))
-    if 'cg_offset_x' in values:
-        d = float(values['cg_offset_x']) - _get(p, 'cg_offset_x')
-        kw['ac'] = (p.ac[0] - d, p.ac[1], p.ac[2])
-        kw['drag_point'] = (p.drag_point[0] - d, p.drag_point[1], p.drag_point[2])
+    dx = float(values['cg_offset_x']) - _get(p, 'cg_offset_x') if 'cg_offset_x' in values else 0.0
+    dz = float(values['cg_offset_z']) - _get(p, 'cg_offset_z') if 'cg_offset_z' in values else 0.0
+    if dx or dz:
+        kw['ac'] = (p.ac[0] - dx, p.ac[1], p.ac[2] - dz)
+        kw['drag_point'] = (p.drag_point[0] - dx, p.drag_point[1], p.drag_point[2] - dz)
     return replace(p, effectiveness=tuple(eff), rot_damping=tuple(rot), **kw)
 
 
@@ -127,11 +134,13 @@ class TwinFlight:
     accel: np.ndarray          # measured body specific force [m/s^2] (N, 3)
     power: np.ndarray          # electrical servo power [W] (held at 20 Hz)
     command: np.ndarray        # pitch command (delta_s [rad] or A_s)
+    servo_left: np.ndarray     # left stroke command [rad], up positive (the wingbeat's clock)
 
 
 def fly(reference, duration_s: float, *, channel: str = 'offset', gains=(0.6, 0.45, 0.05),
         values: dict[str, float] | None = None, initial_pitch_deg: float = -34.0, settle_s: float = 1.0,
-        launch_delay_s: float = 0.5, seed: int = 0, base: PlantParams | None = None) -> TwinFlight:
+        launch_delay_s: float = 0.5, seed: int = 0, base: PlantParams | None = None,
+        integral_limit_deg: float = 0.0) -> TwinFlight:
     """Fly ``reference(t) -> pitch [rad]`` for ``duration_s`` after arming (module docstring)."""
     from airpulse_controller.allocation import AllocationConfig
     from airpulse_controller.control_law import AttitudeControlLaw
@@ -145,6 +154,7 @@ def fly(reference, duration_s: float, *, channel: str = 'offset', gains=(0.6, 0.
     mount = math.radians(values.get('imu_mount_pitch_deg', 0.0))
     cm, sm = math.cos(mount), math.sin(mount)
     bias_x = values.get('accel_bias_x', 0.0)
+    launch_delay_s = values.get('release_delay_s', launch_delay_s)
     plant.reset(pitch=math.radians(initial_pitch_deg))
     imu = Imu(100.0, seed=seed)
     power_model = PowerModel(seed=seed)
@@ -152,13 +162,15 @@ def fly(reference, duration_s: float, *, channel: str = 'offset', gains=(0.6, 0.
     star_a_per_deg = 0.015
     law = AttitudeControlLaw(PidGains(*gains), PidGains(0.15, 0.0, 0.0),
                              AllocationConfig(channel=channel, star_a_per_deg=star_a_per_deg),
-                             derivative_cutoff_hz=2.0)
+                             derivative_cutoff_hz=2.0,
+                             pitch_integral_limit=math.radians(integral_limit_deg) if integral_limit_deg > 0
+                             else math.inf)
     cpg = StarCpg(100.0, 3.25, 0.0, law='extended', cutoff_hz=2.0, offset_rate_max=math.pi,
                   amplitude_rate_max=math.pi, frequency_rate_max=5.0)
     left_cal, right_cal = servo.LEFT_DEFAULT, servo.RIGHT_DEFAULT
     per = max(1, int(round(DT / plant.p.dt)))
     n_settle, n = int(round(settle_s / DT)), int(round(duration_s / DT))
-    rows = np.empty((n, 6))
+    rows = np.empty((n, 7))
     accel = np.empty((n, 3))
     power = np.empty(n)
     watts = 2 * power_model.idle_current * power_model.rail_voltage
@@ -192,7 +204,8 @@ def fly(reference, duration_s: float, *, channel: str = 'offset', gains=(0.6, 0.
                 amplitude_rad=c.amplitude, frequency_hz=c.frequency)
         yl, yr = cpg.step()
         pulses = (left_cal.angle_to_pulse(yl)[0], right_cal.angle_to_pulse(yr)[0])
-        rows[k] = (t, ref, est.pitch, est.pitch_slow, plant.pitch, c.pitch_command)
+        rows[k] = (t, ref, est.pitch, est.pitch_slow, plant.pitch, c.pitch_command, yl)
         accel[k] = a
         power[k] = watts
-    return TwinFlight(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4], accel, power, rows[:, 5])
+    return TwinFlight(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4], accel, power, rows[:, 5],
+                      rows[:, 6])

@@ -6,8 +6,12 @@ log: the flapping interval, servo pulses away from the parked 1400/1600 us; a ba
 controller is armed) becomes the controller's step profile (``step_times`` from the flight's
 start, ``step_pitch_deg``), and the simulated robot is released at the log's initial attitude
 (``sim_board.initial_pitch_deg``: the median body pitch of the 0.3 s before the flight starts,
-the robot in the hand). Channel and gains are the log trial's, given by options (the authors'
-file names carry them: ``pitch_offset_trial2`` = offset channel, PID 0.6/0.55/0.05).
+the robot in the hand). The channel is the log trial's, given by options (the authors' file
+names carry it: ``pitch_offset_trial2`` = offset channel). The pitch PID is the board's own
+when the log holds its command (a legacy ``Pitch_offset``): gains and integral-term bound
+identified from it (:func:`~airpulse_bringup.analysis.calibrate.identify_onboard_pid`; the
+shipped trial: 0.61/0.45/0.038, |Ki int e| <= 1.35 deg, not the file name's 0.6/0.55/0.05);
+``--set`` still overrides them.
 
 Only the pitch reference is replayed: the controller's profiles have no yaw steps (a yaw trial's
 ``Target_roll`` heading reference would need one); ``yaw_reference`` is reported when present.
@@ -41,11 +45,13 @@ class ReplayReference:
     duration_s: float
     flight_start_s: float                    # in the log's own time [s]
     notes: list[str] = field(default_factory=list)
+    controller: dict = field(default_factory=dict)   # attitude_controller params of the board's PID
 
     def overrides(self) -> dict[str, dict]:
         """Node parameters that fly this reference (``attitude_controller``, ``sim_board``)."""
         return {'attitude_controller': {'reference': 'profile', 'profile': 'step',
-                                        'step_times': self.step_times, 'step_pitch_deg': self.step_pitch_deg},
+                                        'step_times': self.step_times, 'step_pitch_deg': self.step_pitch_deg,
+                                        **self.controller},
                 'sim_board': {'initial_pitch_deg': self.initial_pitch_deg}}
 
 
@@ -110,6 +116,16 @@ def reference_from_log(path: str | Path) -> ReplayReference:
     """The pitch reference of the flight in ``path`` (legacy CSV or bag)."""
     log = open_log(path, ('attitude', 'setpoint', 'status'))
     try:
-        return _from_legacy(log) if isinstance(log, LegacyLog) else _from_bag(log)
+        ref = _from_legacy(log) if isinstance(log, LegacyLog) else _from_bag(log)
     except KeyError as exc:
         raise AnalysisError(str(exc.args[0]) if exc.args else str(exc)) from None
+    if isinstance(log, LegacyLog) and 'Pitch_offset' in log.names:
+        from airpulse_bringup.analysis.calibrate import onboard_pid_of
+
+        pid = onboard_pid_of(log, ref)
+        ref.controller = {'pitch_kp': round(pid.kp, 4), 'pitch_ki': round(pid.ki, 4),
+                          'pitch_kd': round(pid.kd, 4),
+                          'pitch_integral_limit_deg': round(pid.integral_limit_deg, 3)}
+        ref.notes.append(f'pitch PID of the board, from its logged Pitch_offset: Kp/Ki/Kd {pid.kp:.3f}/'
+                         f'{pid.ki:.3f}/{pid.kd:.3f}, |Ki int e| <= {pid.integral_limit_deg:.2f} deg')
+    return ref
