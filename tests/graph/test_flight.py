@@ -514,10 +514,6 @@ def test_seeded_flight_is_deterministic_at_any_speed(tmp_path):
     _assert_same(first, _fly_seeded(tmp_path, 'process-x3', ['--speed', '3']), 'process-x3')
 
 
-@pytest.mark.xfail(reason='the composed graph loses the lockstep on main since its real-time flight '
-                          'thread: the estimator drops samples stamped ahead of its lagging sim clock '
-                          '(stamp_ahead), the board releases the lockstep (docs/simulation.md, Determinism)',
-                   strict=False)
 def test_seeded_flight_is_the_same_in_the_composed_model(tmp_path):
     _assert_same(_fly_seeded(tmp_path, 'process', ['--speed', 'max']),
                  _fly_seeded(tmp_path, 'composed', ['--speed', 'max', '--composed']), 'composed')

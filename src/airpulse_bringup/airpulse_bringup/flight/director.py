@@ -321,9 +321,12 @@ class Flight:
         if self.graph is None:
             return
         if self.args.composed:
-            self.graph.stop_all()
+            # the simulated board first, as in the per-process model where every node is signalled
+            # at once: a host side closing while the board still waits for its answer would let the
+            # board's lockstep time out (a release in its log; docs/simulation.md, Determinism)
             if self.board_graph is not None:
                 self.board_graph.stop_all()
+            self.graph.stop_all()
             return
         # Flight nodes first (the CPG stops sending, the board watchdog parks the wings),
         # the recorder last so the bag holds the whole flight.
