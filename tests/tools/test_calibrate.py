@@ -129,3 +129,17 @@ def test_the_example_trial_board_clamps_its_integral_term():
     assert pid.kp == pytest.approx(0.6, abs=0.05) and pid.ki == pytest.approx(0.45, abs=0.08)
     assert 0.02 < pid.kd < 0.06 and 1.0 < pid.integral_limit_deg < 1.8
     assert pid.rms_deg < 0.3 * pid.command_std_deg and pid.rms_deg < pid.named['rms_deg']
+
+
+def test_evaluation_over_seeds_averages_and_reports_the_spread():
+    """Three sensor-noise seeds: the fit is their mean, with a spread; one seed has none."""
+    r = _example_reference()
+    times, levels = np.array(r.step_times), np.radians(r.step_pitch_deg)
+    f = twin.fly(lambda t: levels[np.searchsorted(times, t, 'right') - 1], 4.0, gains=(0.6, 0.45, 0.05),
+                 initial_pitch_deg=r.initial_pitch_deg, seed=7)
+    trial = cal.Trial('synthetic', times, levels, 4.0, r.initial_pitch_deg, f.t, np.degrees(f.pitch_slow),
+                      f.t, f.accel, f.t, f.power)
+    one = cal.evaluate([trial], {}, 0.6, 'offset', (0.6, 0.45, 0.05), seeds=1)['trials'][0]['whole']
+    three = cal.evaluate([trial], {}, 0.6, 'offset', (0.6, 0.45, 0.05), seeds=3)['trials'][0]['whole']
+    assert 'pitch_fit_pct_spread' not in one and three['pitch_fit_pct_spread'] > 0.0
+    assert three['pitch_fit_pct'] < 100.0 and np.isfinite(three['pitch_fit_pct'])

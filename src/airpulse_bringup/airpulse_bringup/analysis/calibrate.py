@@ -186,23 +186,47 @@ def cost_of(s: dict) -> float:
     return PITCH_WEIGHT * (1.0 - fit / 100.0) + body / 4.0
 
 
+def _mean_stats(parts: list[dict]) -> dict:
+    """The per-seed part statistics averaged (lists element-wise); ``*_spread``: their std."""
+    out = dict(parts[0])
+    for k in ('pitch_fit_pct', 'pitch_rmse_deg'):
+        v = [p[k] for p in parts]
+        out[k] = float(np.mean(v))
+        if len(parts) > 1:
+            out[f'{k}_spread'] = float(np.std(v))
+    for k in ('accel_mean_g', 'accel_std_g', 'forward_mean_g', 'power_w'):
+        out[k] = [float(np.mean([p[k][i] for p in parts])) for i in range(2)]
+    return out
+
+
 def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gains,
-             integral_limit_deg: float = 0.0) -> dict:
-    """Fly every trial with ``values``; the fit part's and held-out part's numbers per trial."""
+             integral_limit_deg: float = 0.0, seeds: int = 1) -> dict:
+    """Fly every trial with ``values``; the fit part's and held-out part's numbers per trial.
+
+    With ``seeds`` > 1 each trial is flown that many times (IMU and power-sensor noise seeds
+    0..seeds-1) and the numbers are averaged: the twin's slow pitch is sensitive to the sensor
+    noise (held-out fit 26.5..35.8 % over six seeds on the shipped trial, docs/twin.md).
+    """
     out = []
     for tr in trials:
-        f = fly(tr.reference, tr.duration_s, channel=channel, gains=gains, values=values,
-                initial_pitch_deg=tr.initial_pitch_deg, integral_limit_deg=integral_limit_deg)
         cut = split * tr.duration_s
-        out.append({'log': tr.source, 'fit_part': _part_stats(tr, f, 0.0, cut),
-                    'held_out': _part_stats(tr, f, cut, tr.duration_s + 1.0),
-                    'whole': _part_stats(tr, f, 0.0, tr.duration_s + 1.0), '_flight': f})
+        parts: dict[str, list] = {'fit_part': [], 'held_out': [], 'whole': []}
+        flights = []
+        for seed in range(max(1, int(seeds))):
+            f = fly(tr.reference, tr.duration_s, channel=channel, gains=gains, values=values, seed=seed,
+                    initial_pitch_deg=tr.initial_pitch_deg, integral_limit_deg=integral_limit_deg)
+            flights.append(f)
+            for key, (lo, hi) in (('fit_part', (0.0, cut)), ('held_out', (cut, tr.duration_s + 1.0)),
+                                  ('whole', (0.0, tr.duration_s + 1.0))):
+                parts[key].append(_part_stats(tr, f, lo, hi))
+        out.append({'log': tr.source, **{k: _mean_stats(v) for k, v in parts.items()}, 'seeds': len(flights),
+                    '_flight': flights[0]})
     return {'trials': out, 'cost': float(sum(cost_of(t['fit_part']) for t in out))}
 
 
 def calibrate(trials: list[Trial], names=DEFAULT_PARAMS, split: float = 0.6, channel: str = 'offset',
               gains=(0.6, 0.45, 0.05), max_evals: int = 150, progress=None,
-              integral_limit_deg: float = 0.0) -> dict:
+              integral_limit_deg: float = 0.0, seeds: int = 1) -> dict:
     """Bounded Powell over the normalised parameters ``names``; returns values and both evaluations."""
     from scipy.optimize import minimize
 
@@ -219,18 +243,18 @@ def calibrate(trials: list[Trial], names=DEFAULT_PARAMS, split: float = 0.6, cha
 
     def objective(x):
         evals[0] += 1
-        j = evaluate(trials, values_of(x), split, channel, gains, integral_limit_deg)['cost']
+        j = evaluate(trials, values_of(x), split, channel, gains, integral_limit_deg, seeds)['cost']
         if j < best[0]:
             best[0], best[1] = j, np.array(x)
         if progress:
             progress(evals[0], j, best[0])
         return j
 
-    before = evaluate(trials, {}, split, channel, gains, integral_limit_deg)
+    before = evaluate(trials, {}, split, channel, gains, integral_limit_deg, seeds)
     minimize(objective, x0, method='Powell', bounds=[(0.0, 1.0)] * len(specs),
              options={'maxfev': int(max_evals), 'xtol': 1e-3, 'ftol': 1e-4})
     values = values_of(best[1])
-    after = evaluate(trials, values, split, channel, gains, integral_limit_deg)
+    after = evaluate(trials, values, split, channel, gains, integral_limit_deg, seeds)
     return {'values': values, 'before': before, 'after': after, 'evaluations': evals[0]}
 
 
@@ -276,7 +300,8 @@ def params_document(result: dict, logs, channel, gains, split, integral_limit_de
 
 def _line(tag: str, s: dict) -> str:
     am, asd, fw, pw = s['accel_mean_g'], s['accel_std_g'], s['forward_mean_g'], s['power_w']
-    return (f'    {tag:<9} fit {s["pitch_fit_pct"]:7.2f} %  RMSE {s["pitch_rmse_deg"]:5.2f} deg  '
+    spread = f' (+-{s["pitch_fit_pct_spread"]:.1f})' if 'pitch_fit_pct_spread' in s else ''
+    return (f'    {tag:<9} fit {s["pitch_fit_pct"]:7.2f} %{spread}  RMSE {s["pitch_rmse_deg"]:5.2f} deg  '
             f'|a| {am[0]:.2f}+-{asd[0]:.2f} g (real {am[1]:.2f}+-{asd[1]:.2f})  '
             f'fwd {fw[0]:+.2f} g (real {fw[1]:+.2f})  power {pw[0]:.2f} W (real {pw[1]:.2f})')
 
@@ -329,6 +354,8 @@ def main(argv: list[str] | None = None) -> int:
                     help=f'parameters to fit, comma separated (known: {", ".join(BY_NAME)})')
     ap.add_argument('--split', type=float, default=0.6, help='fit part = this fraction of each flight (0.6)')
     ap.add_argument('--max-evals', type=int, default=150, help='objective evaluations (150)')
+    ap.add_argument('--seeds', type=int, default=3,
+                    help='flights per evaluation, sensor-noise seeds 0..N-1, numbers averaged (3)')
     ap.add_argument('-o', '--output', default='calibrated_plant.yaml', help='params file to write (YAML)')
     ap.add_argument('--json', default=None, help='also write the result as JSON')
     args = ap.parse_args(argv)
@@ -379,7 +406,8 @@ def main(argv: list[str] | None = None) -> int:
             elapsed = time.monotonic() - t0
             print(f'  {k} evaluations, J {j:.3f} (best {best:.3f}), {elapsed:.0f} s', flush=True)
 
-    result = calibrate(trials, names, args.split, args.channel, gains, args.max_evals, progress, limit)
+    result = calibrate(trials, names, args.split, args.channel, gains, args.max_evals, progress, limit,
+                       max(1, args.seeds))
     doc = params_document(result, args.logs, args.channel, gains, args.split, limit, onboard)
     for stage in ('before', 'after'):
         for t, tr in zip(doc[stage]['trials'], trials, strict=True):
