@@ -124,8 +124,13 @@ def test_onboard_pid_fit_recovers_a_known_clamped_controller():
 
 def test_the_example_trial_board_clamps_its_integral_term():
     """Measured on the shipped trial: Kp/Ki/Kd 0.61/0.45/0.038 (the paper's appendix 0.6/0.45/0.05,
-    not the file name's Ki 0.55), |Ki int e| <= 1.35 deg, residual 1.09 of a 4.70 deg command."""
+    not the file name's Ki 0.55), |Ki int e| <= 1.35 deg, residual 1.09 of a 4.70 deg command;
+    0.62 deg of stroke offset reach the servos per degree of command (9.7 us, not 15.6)."""
     pid = cal.identify_onboard_pid(FLIGHT_LOG)
+    assert pid.stroke_per_command == pytest.approx(0.62, abs=0.05)
+    stack = pid.stack_controller()
+    assert stack['pitch_kp'] == pytest.approx(pid.stroke_per_command * pid.kp, abs=1e-3)
+    assert stack['delta_s_max_deg'] == pytest.approx(pid.stroke_per_command * 15.0, abs=0.05)
     assert pid.kp == pytest.approx(0.6, abs=0.05) and pid.ki == pytest.approx(0.45, abs=0.08)
     assert 0.02 < pid.kd < 0.06 and 1.0 < pid.integral_limit_deg < 1.8
     assert pid.rms_deg < 0.3 * pid.command_std_deg and pid.rms_deg < pid.named['rms_deg']

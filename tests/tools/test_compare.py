@@ -36,8 +36,9 @@ def test_replayed_reference_of_the_example_log():
     assert o['attitude_controller']['profile'] == 'step'
     assert len(o['attitude_controller']['step_times']) == len(o['attitude_controller']['step_pitch_deg'])
     assert o['sim_board']['initial_pitch_deg'] == r.initial_pitch_deg
-    c = o['attitude_controller']                             # the board's own PID, from its command
-    assert c['pitch_ki'] == pytest.approx(0.45, abs=0.08) and 1.0 < c['pitch_integral_limit_deg'] < 1.8
+    c = o['attitude_controller']          # the board's own PID, from its command, in our stroke terms
+    assert c['pitch_ki'] == pytest.approx(0.45 * 0.62, abs=0.05) and 0.6 < c['pitch_integral_limit_deg'] < 1.1
+    assert c['delta_s_max_deg'] == pytest.approx(15.0 * 0.62, abs=0.5)
 
 
 def test_real_log_against_itself_fits_100_percent(tmp_path):

@@ -56,10 +56,22 @@ class OnboardPid:
     rms_deg: float                # residual of the logged command [deg]
     command_std_deg: float        # spread of the logged command [deg]
     named: dict                   # the same fit with the trial's named gains (file name): limit, rms
+    command_limit_deg: float = 15.0   # |command| bound (the largest logged)
+    stroke_per_command: float = 1.0   # stroke offset reaching the servos per degree of command
 
     @property
     def gains(self) -> tuple[float, float, float]:
         return (self.kp, self.ki, self.kd)
+
+    def stack_controller(self) -> dict:
+        """The same controller in our stack's terms, where nu reaches the stroke offset 1:1: gains,
+        integral bound and output bound scaled by :attr:`stroke_per_command` (the loop is
+        linear); ``pitch_*`` as the attitude_controller's parameters."""
+        s = self.stroke_per_command
+        return {'pitch_kp': round(s * self.kp, 4), 'pitch_ki': round(s * self.ki, 4),
+                'pitch_kd': round(s * self.kd, 4),
+                'pitch_integral_limit_deg': round(s * self.integral_limit_deg, 3),
+                'delta_s_max_deg': round(s * self.command_limit_deg, 3)}
 
 
 def _onboard_command(x, e, dt, limit_out):
@@ -102,7 +114,37 @@ def onboard_pid_of(log, ref, named_gains=(0.6, 0.55, 0.05), lead_s: float = 3.0)
     tr, r = log.signal('Target_pitch')
     ts, y = log.signal('LRS_pitch')
     t = np.arange(ref.flight_start_s - lead_s, ref.flight_start_s + ref.duration_s, 0.01)
-    return fit_onboard_pid(np.interp(t, tr, r) - np.interp(t, ts, y), np.interp(t, tc, u), 0.01, named_gains)
+    pid = fit_onboard_pid(np.interp(t, tr, r) - np.interp(t, ts, y), np.interp(t, tc, u), 0.01, named_gains)
+    pid.stroke_per_command = stroke_per_command(log, ref)
+    return pid
+
+
+def stroke_per_command(log, ref) -> float:
+    """Degrees of symmetric stroke offset at the servos per degree of the logged ``Pitch_offset``.
+
+    Per wingbeat (left pulse crossing its neutral downward, 0.2..0.45 s long) the mean stroke of
+    both servos (the CPG's default calibration: neutral 1400/1600 us, 896 us/rad, mirrored) is
+    regressed on the mean command. On the shipped trial: 0.62 (9.7 us per degree, not 15.6): the
+    board scales its command before its rhythm generator, a loop gain our replay must copy.
+    """
+    from airpulse_cpg.servo import LEFT_DEFAULT, RIGHT_DEFAULT
+
+    t1, p1 = log.signal('pwm1')
+    t2, p2 = log.signal('pwm2')
+    tc, u = log.signal('Pitch_offset')
+    lo, hi = ref.flight_start_s + 0.5, ref.flight_start_s + ref.duration_s - 0.5
+    left = np.array([LEFT_DEFAULT.pulse_to_angle(float(v)) for v in p1])
+    right = np.interp(t1, t2, [RIGHT_DEFAULT.pulse_to_angle(float(v)) for v in p2])
+    y = p1 - LEFT_DEFAULT.neutral_us
+    k = np.flatnonzero((y[:-1] > 0) & (y[1:] <= 0) & (t1[:-1] > lo) & (t1[:-1] < hi))
+    rows = [(np.degrees(0.5 * (left[a:b].mean() + right[a:b].mean())), np.interp(t1[a:b], tc, u).mean())
+            for a, b in zip(k[:-1], k[1:], strict=True) if 0.2 < t1[b] - t1[a] < 0.45]
+    if len(rows) < 5:
+        return 1.0
+    r = np.array(rows)
+    if np.std(r[:, 1]) < 0.5:                        # a command too steady to show its scale
+        return 1.0
+    return float(np.polyfit(r[:, 1], r[:, 0], 1)[0])
 
 
 def fit_onboard_pid(e, u, dt: float, named_gains=(0.6, 0.55, 0.05)) -> OnboardPid:
@@ -123,7 +165,7 @@ def fit_onboard_pid(e, u, dt: float, named_gains=(0.6, 0.55, 0.05)) -> OnboardPi
     xn, rms_n = fit([2.0, 0.0], [0.01, -10], [15, 10], fixed=named_gains)
     return OnboardPid(*(float(v) for v in x), rms, float(np.std(u)),
                       {'gains': list(named_gains), 'integral_limit_deg': float(xn[0]),
-                       'bias_deg': float(xn[1]), 'rms_deg': rms_n})
+                       'bias_deg': float(xn[1]), 'rms_deg': rms_n}, limit_out)
 
 
 @dataclass
@@ -200,7 +242,7 @@ def _mean_stats(parts: list[dict]) -> dict:
 
 
 def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gains,
-             integral_limit_deg: float = 0.0, seeds: int = 1) -> dict:
+             integral_limit_deg: float = 0.0, seeds: int = 1, delta_s_max_deg: float = 15.0) -> dict:
     """Fly every trial with ``values``; the fit part's and held-out part's numbers per trial.
 
     With ``seeds`` > 1 each trial is flown that many times (IMU and power-sensor noise seeds
@@ -214,7 +256,8 @@ def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gain
         flights = []
         for seed in range(max(1, int(seeds))):
             f = fly(tr.reference, tr.duration_s, channel=channel, gains=gains, values=values, seed=seed,
-                    initial_pitch_deg=tr.initial_pitch_deg, integral_limit_deg=integral_limit_deg)
+                    initial_pitch_deg=tr.initial_pitch_deg, integral_limit_deg=integral_limit_deg,
+                    delta_s_max_deg=delta_s_max_deg)
             flights.append(f)
             for key, (lo, hi) in (('fit_part', (0.0, cut)), ('held_out', (cut, tr.duration_s + 1.0)),
                                   ('whole', (0.0, tr.duration_s + 1.0))):
@@ -226,7 +269,7 @@ def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gain
 
 def calibrate(trials: list[Trial], names=DEFAULT_PARAMS, split: float = 0.6, channel: str = 'offset',
               gains=(0.6, 0.45, 0.05), max_evals: int = 150, progress=None,
-              integral_limit_deg: float = 0.0, seeds: int = 1) -> dict:
+              integral_limit_deg: float = 0.0, seeds: int = 1, delta_s_max_deg: float = 15.0) -> dict:
     """Bounded Powell over the normalised parameters ``names``; returns values and both evaluations."""
     from scipy.optimize import minimize
 
@@ -243,18 +286,19 @@ def calibrate(trials: list[Trial], names=DEFAULT_PARAMS, split: float = 0.6, cha
 
     def objective(x):
         evals[0] += 1
-        j = evaluate(trials, values_of(x), split, channel, gains, integral_limit_deg, seeds)['cost']
+        j = evaluate(trials, values_of(x), split, channel, gains, integral_limit_deg, seeds,
+                     delta_s_max_deg)['cost']
         if j < best[0]:
             best[0], best[1] = j, np.array(x)
         if progress:
             progress(evals[0], j, best[0])
         return j
 
-    before = evaluate(trials, {}, split, channel, gains, integral_limit_deg, seeds)
+    before = evaluate(trials, {}, split, channel, gains, integral_limit_deg, seeds, delta_s_max_deg)
     minimize(objective, x0, method='Powell', bounds=[(0.0, 1.0)] * len(specs),
              options={'maxfev': int(max_evals), 'xtol': 1e-3, 'ftol': 1e-4})
     values = values_of(best[1])
-    after = evaluate(trials, values, split, channel, gains, integral_limit_deg, seeds)
+    after = evaluate(trials, values, split, channel, gains, integral_limit_deg, seeds, delta_s_max_deg)
     return {'values': values, 'before': before, 'after': after, 'evaluations': evals[0]}
 
 
@@ -373,14 +417,17 @@ def main(argv: list[str] | None = None) -> int:
     except AnalysisError as exc:
         print(f'airpulse calibrate: {exc}', file=sys.stderr)
         return 2
-    gains, limit, onboard = args.gains, args.integral_limit_deg, None
+    gains, limit, onboard, out_limit = args.gains, args.integral_limit_deg, None, 15.0
     if 'log' in (gains, limit):
         pid = identify_onboard_pid(args.logs[0])
         if pid is None:
             print(f'airpulse calibrate: {args.logs[0]} has no logged pitch command to identify the board\'s '
                   'controller from: give --gains KP,KI,KD and --integral-limit-deg', file=sys.stderr)
             return 2
+        stack = pid.stack_controller()
         onboard = {'gains': [round(v, 4) for v in pid.gains],
+                   'stroke_per_command': round(pid.stroke_per_command, 4),
+                   'replayed_as': stack,
                    'integral_limit_deg': round(pid.integral_limit_deg, 3),
                    'bias_deg': round(pid.bias_deg, 3), 'rms_deg': round(pid.rms_deg, 3),
                    'command_std_deg': round(pid.command_std_deg, 3), 'named_gains_fit': pid.named}
@@ -388,9 +435,13 @@ def main(argv: list[str] | None = None) -> int:
               f'{pid.kp:.3f}/{pid.ki:.3f}/{pid.kd:.3f}, |Ki int e| <= {pid.integral_limit_deg:.2f} deg, '
               f'bias {pid.bias_deg:+.2f} deg; residual {pid.rms_deg:.2f} deg of a '
               f'{pid.command_std_deg:.2f} deg command (gains '
-              f'{"/".join(f"{g:g}" for g in pid.named["gains"])}: {pid.named["rms_deg"]:.2f} deg)')
-        gains = pid.gains if gains == 'log' else gains
-        limit = pid.integral_limit_deg if limit == 'log' else limit
+              f'{"/".join(f"{g:g}" for g in pid.named["gains"])}: {pid.named["rms_deg"]:.2f} deg); '
+              f'{pid.stroke_per_command:.2f} deg of stroke offset per degree of command: replayed as '
+              + ', '.join(f'{k} {v:g}' for k, v in stack.items()))
+        if gains == 'log':
+            gains = (stack['pitch_kp'], stack['pitch_ki'], stack['pitch_kd'])
+            out_limit = stack['delta_s_max_deg']
+        limit = stack['pitch_integral_limit_deg'] if limit == 'log' else limit
     try:
         limit = float(limit)
         if not (math.isfinite(limit) and limit >= 0.0):
@@ -407,8 +458,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f'  {k} evaluations, J {j:.3f} (best {best:.3f}), {elapsed:.0f} s', flush=True)
 
     result = calibrate(trials, names, args.split, args.channel, gains, args.max_evals, progress, limit,
-                       max(1, args.seeds))
+                       max(1, args.seeds), out_limit)
     doc = params_document(result, args.logs, args.channel, gains, args.split, limit, onboard)
+    doc['delta_s_max_deg'] = out_limit
     for stage in ('before', 'after'):
         for t, tr in zip(doc[stage]['trials'], trials, strict=True):
             t['identified'] = closed_loop_models(tr, result[stage]['trials'][trials.index(tr)]['_flight'])

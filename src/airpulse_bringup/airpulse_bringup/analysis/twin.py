@@ -140,9 +140,9 @@ class TwinFlight:
 def fly(reference, duration_s: float, *, channel: str = 'offset', gains=(0.6, 0.45, 0.05),
         values: dict[str, float] | None = None, initial_pitch_deg: float = -34.0, settle_s: float = 1.0,
         launch_delay_s: float = 0.5, seed: int = 0, base: PlantParams | None = None,
-        integral_limit_deg: float = 0.0) -> TwinFlight:
+        integral_limit_deg: float = 0.0, delta_s_max_deg: float = 15.0) -> TwinFlight:
     """Fly ``reference(t) -> pitch [rad]`` for ``duration_s`` after arming (module docstring)."""
-    from airpulse_controller.allocation import AllocationConfig
+    from airpulse_controller.allocation import AllocationConfig, Bounds
     from airpulse_controller.control_law import AttitudeControlLaw
     from airpulse_controller.pid import PidGains
     from airpulse_cpg import servo
@@ -161,7 +161,9 @@ def fly(reference, duration_s: float, *, channel: str = 'offset', gains=(0.6, 0.
     est = AttitudeEstimator(gain=0.1, constant_dt=DT, rls_frequency_hz=3.25, rls_forgetting=0.97)
     star_a_per_deg = 0.015
     law = AttitudeControlLaw(PidGains(*gains), PidGains(0.15, 0.0, 0.0),
-                             AllocationConfig(channel=channel, star_a_per_deg=star_a_per_deg),
+                             AllocationConfig(channel=channel, star_a_per_deg=star_a_per_deg,
+                                              bounds=Bounds(delta_s=(-math.radians(delta_s_max_deg),
+                                                                     math.radians(delta_s_max_deg)))),
                              derivative_cutoff_hz=2.0,
                              pitch_integral_limit=math.radians(integral_limit_deg) if integral_limit_deg > 0
                              else math.inf)

@@ -10,8 +10,9 @@ the robot in the hand). The channel is the log trial's, given by options (the au
 names carry it: ``pitch_offset_trial2`` = offset channel). The pitch PID is the board's own
 when the log holds its command (a legacy ``Pitch_offset``): gains and integral-term bound
 identified from it (:func:`~airpulse_bringup.analysis.calibrate.identify_onboard_pid`; the
-shipped trial: 0.61/0.45/0.038, |Ki int e| <= 1.35 deg, not the file name's 0.6/0.55/0.05);
-``--set`` still overrides them.
+shipped trial: 0.61/0.45/0.038, |Ki int e| <= 1.35 deg, not the file name's 0.6/0.55/0.05), and
+scaled by the stroke offset that reaches the servos per degree of command (0.62 on the shipped
+trial) since our nu reaches them 1:1; ``--set`` still overrides them.
 
 Only the pitch reference is replayed: the controller's profiles have no yaw steps (a yaw trial's
 ``Target_roll`` heading reference would need one); ``yaw_reference`` is reported when present.
@@ -123,9 +124,8 @@ def reference_from_log(path: str | Path) -> ReplayReference:
         from airpulse_bringup.analysis.calibrate import onboard_pid_of
 
         pid = onboard_pid_of(log, ref)
-        ref.controller = {'pitch_kp': round(pid.kp, 4), 'pitch_ki': round(pid.ki, 4),
-                          'pitch_kd': round(pid.kd, 4),
-                          'pitch_integral_limit_deg': round(pid.integral_limit_deg, 3)}
+        ref.controller = pid.stack_controller()
         ref.notes.append(f'pitch PID of the board, from its logged Pitch_offset: Kp/Ki/Kd {pid.kp:.3f}/'
-                         f'{pid.ki:.3f}/{pid.kd:.3f}, |Ki int e| <= {pid.integral_limit_deg:.2f} deg')
+                         f'{pid.ki:.3f}/{pid.kd:.3f}, |Ki int e| <= {pid.integral_limit_deg:.2f} deg, '
+                         f'{pid.stroke_per_command:.2f} deg of stroke per degree of command')
     return ref
