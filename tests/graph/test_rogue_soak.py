@@ -1,7 +1,8 @@
 """Rogue-publisher soak: `airpulse sim` flies while a foreign node floods every input topic of the
 graph (NaN, inf, 1e9, stamps an hour ahead and behind) at up to 2 kHz. The flight must finish
 (no node dies, nobody disarms it), star_cpg's pulses stay inside the calibrated limits, the
-wingbeat stays at the nominal 3.25 Hz, and the bridge reports the rogue instead of forwarding it."""
+wingbeat stays at the nominal 3.25 Hz, and the bridge, the CPG and the estimator report the rogue (once
+per topic) instead of using it."""
 
 from __future__ import annotations
 
@@ -183,3 +184,6 @@ def test_rogue_publishers_on_every_input_topic(tmp_path):
     assert 'servo/command from /rogue ignored' in bridge_log
     cpg_log = (tmp_path / 'rogue-soak.logs' / 'star_cpg.log').read_text(errors='replace')
     assert 'control/modulation from /rogue ignored' in cpg_log
+    est_log = (tmp_path / 'rogue-soak.logs' / 'estimator.log').read_text(errors='replace')
+    for topic in ('imu/data_raw', 'cpg/state'):   # the estimator's inputs: the graph's bridge and CPG only
+        assert est_log.count(f'{topic} from /rogue ignored') == 1, topic

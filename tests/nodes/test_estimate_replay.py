@@ -92,7 +92,9 @@ def cpg_msg(k: int, now_ns: int, armed: bool) -> CpgState:
 def live_bag(ros_context, tmp_path):
     """Fly the scenario through the live node on sim time; the bag of its inputs and attitude."""
     ros = ros_context
-    overrides = [Parameter('use_sim_time', value=True)] + [Parameter(k, value=v) for k, v in PARAMS.items()]
+    overrides = [Parameter('use_sim_time', value=True), Parameter('bridge_node', value='replay_probe'),
+                 Parameter('cpg_node', value='replay_probe')]
+    overrides += [Parameter(k, value=v) for k, v in PARAMS.items()]
     node = ros.add_node(EstimatorNode(context=ros.context, parameter_overrides=overrides))
     probe = ros.create_node('replay_probe')
     clock_pub = probe.create_publisher(Clock, '/clock', QoSProfile(depth=1))

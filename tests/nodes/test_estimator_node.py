@@ -33,10 +33,11 @@ class Harness:
         overrides += [Parameter(k, value=v) for k, v in params.items()]
         self.ros = ros
         self.node = ros.add_node(EstimatorNode(context=ros.context, parameter_overrides=overrides))
-        self.probe = ros.create_node('estimator_probe')
+        # the inputs come from nodes named as the graph's (publisher identity): the bridge's and the CPG's
+        self.probe = ros.create_node('board_bridge')
         self.imu_pub = self.probe.create_publisher(Imu, 'imu/data_raw', SENSOR_QOS)
         self.mag_pub = self.probe.create_publisher(MagneticField, 'imu/mag', SENSOR_QOS)
-        self.cpg_pub = self.probe.create_publisher(CpgState, 'cpg/state', COMMAND_QOS)
+        self.cpg_pub = ros.create_node('star_cpg').create_publisher(CpgState, 'cpg/state', COMMAND_QOS)
         self.baro_pub = self.probe.create_publisher(FluidPressure, 'baro/pressure', SENSOR_QOS)
         self.att, self.imu, self.alt, self.diag = [], [], [], []
         # record every output: each topic's reliability, but a deep history (a depth-10 or sensor-data
@@ -186,6 +187,54 @@ def test_imu_stamped_ahead_of_its_receipt_cannot_take_the_estimator_over(harness
     h.diagnostics(stamp_ahead=n_real, non_monotonic=0, published=n_real, samples=2 * n_real)
     assert [stamp_to_ns(a.header.stamp) for a in h.att] == real_stamps
     assert all(abs(a.roll_rate) < 1.0 for a in h.att)   # the spoofed 5 rad/s roll never got in
+
+
+def test_inputs_from_another_node_than_the_graphs_bridge_and_cpg_are_ignored(harness):
+    """Attack: a foreign node publishes imu/data_raw (fresh stamps, 5 rad/s of roll), imu/mag and
+    cpg/state (armed, a phase) beside the graph's bridge and CPG. It used to be filtered like the
+    real samples (a fresh foreign sample was integrated; its stamps could push the real ones out
+    of order). Now none of its messages reaches the core: each topic's publisher is reported once
+    by name, counted and ignored, and every real sample still gives one estimate."""
+    from rcl_interfaces.msg import Log
+
+    h = harness(use_mag=True, rls_cpg_timeout=0.5)
+    rogue = h.ros.create_node('rogue')
+    logs = []
+    h.ros.create_node('log_watch').create_subscription(Log, '/rosout', logs.append, RECORD_QOS)
+    imu = rogue.create_publisher(Imu, 'imu/data_raw', SENSOR_QOS)
+    mag = rogue.create_publisher(MagneticField, 'imu/mag', SENSOR_QOS)
+    cpg = rogue.create_publisher(CpgState, 'cpg/state', COMMAND_QOS)
+    assert h.ros.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in (imu, mag, cpg)), 10.0)
+    clock = h.node.get_clock()
+    real_stamps = []
+    for _ in range(20):
+        t = clock.now().nanoseconds - 2_000_000
+        real_stamps.append(t)
+        h.send(h.imu_msg(t))
+        imu.publish(h.imu_msg(clock.now().nanoseconds, gyro=(5.0, 0.0, 0.0)))
+        field = MagneticField()
+        field.magnetic_field.x = 1e9
+        mag.publish(field)
+        state = CpgState(phase_left=1.0, phase_right=1.0, phase_rate_left=20.0, phase_rate_right=20.0,
+                         armed=True)
+        state.header.stamp = ns_to_stamp(t)
+        cpg.publish(state)
+    # every message handled: refused (foreign_messages), or (the old behaviour) taken as a sample
+    assert h.ros.spin_until(lambda: h.node.counters().get('foreign_messages', 0) >= 60
+                            or h.node.core.counters['samples'] >= 40, 5.0), h.node.counters()
+    assert [stamp_to_ns(a.header.stamp) for a in h.att] == real_stamps
+    assert all(abs(a.roll_rate) < 1.0 and not a.rls_adaptive for a in h.att)
+    c = h.node.counters()
+    assert c['samples'] == 20 and c['cpg_phase_used'] == 0, c
+    assert h.node.inputs.cpg is None and h.node.inputs.mag_field is None
+    for gate in h.node.gates:
+        if gate.topic != '/baro/pressure':
+            assert gate.reported == {'/rogue'}, (gate.topic, gate.reported)
+    assert h.ros.spin_until(lambda: sum('from /rogue ignored' in m.msg for m in logs) >= 3, 5.0)
+    reports = sorted(m.msg for m in logs if 'from /rogue ignored' in m.msg)
+    assert len(reports) == 3, reports   # once per topic, not once per message
+    assert all("not the graph's" in m for m in reports) and any(m.startswith('imu/data_raw') for m in reports)
+    h.diagnostics(foreign_messages=c['foreign_messages'])
 
 
 def test_rls_regressor_phase_from_the_cpg_when_fresh_and_armed(harness):

@@ -23,6 +23,11 @@ Topics
   mean rate (the paper's adaptive regressor, needed under STAR modulation);
   otherwise the fixed ``rls_frequency_hz`` regressor.
 - in  ``baro/pressure`` (sensor_msgs/FluidPressure, SENSOR_QOS).
+- every input only from the graph's own nodes (publisher identity,
+  :mod:`airpulse_ros.identity`): ``imu/data_raw``, ``imu/mag`` and
+  ``baro/pressure`` from ``bridge_node`` (board_bridge), ``cpg/state`` from
+  ``cpg_node`` (star_cpg); another publisher is reported once by name,
+  counted (``foreign_messages``) and ignored.
 - out ``imu/data`` (sensor_msgs/Imu, SENSOR_QOS): the input with orientation
   filled (body -> world ``world_frame``), ``orientation_covariance`` diagonal
   ``orientation_stddev^2``; angular velocity bias-corrected, and rates and
@@ -43,7 +48,7 @@ Topics
   published, accel_rejected, gyro_rejected, gyro_saturated, mag_rejected,
   stamp_rejected, stamp_ahead, non_monotonic, time_gaps, time_resets,
   nonfinite_outputs)
-  plus cpg_phase_used, baro_rejected, dropped_nonfinite_msgs; level WARN when
+  plus cpg_phase_used, baro_rejected, dropped_nonfinite_msgs, foreign_messages; level WARN when
   a sample was dropped or rejected during the last period.
 
 Bad input (see the core's docstring for the policy): a non-finite stamp or
@@ -70,6 +75,7 @@ from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 from airpulse_estimator.core import EstimatorCore
 from airpulse_msgs.msg import AttitudeEstimate, CpgState
 from airpulse_ros import COMMAND_QOS, SENSOR_QOS, run_node
+from airpulse_ros.identity import create_gated_subscription
 from airpulse_ros.params import Param, declare_parameters
 from airpulse_ros.realtime import declare_realtime, timer_callback
 
@@ -135,6 +141,10 @@ PARAMETERS = [
     Param('rls_use_cpg_phase', True, 'adaptive regressor: phase from cpg/state when fresh and armed'),
     Param('rls_cpg_timeout', 0.1, 'cpg/state older than this [s] -> fixed-frequency regressor',
           low=0.001, high=10.0),
+    # publisher identity (airpulse_ros.identity): anyone else's samples are reported once and ignored
+    Param('bridge_node', 'board_bridge', 'the only node whose imu/data_raw, imu/mag and baro/pressure are '
+          'used', read_only=True),
+    Param('cpg_node', 'star_cpg', 'the only node whose cpg/state is used', read_only=True),
     # barometer and diagnostics
     Param('baro_reference_samples', 10, 'pressures averaged for the start-up level', low=1, high=10000,
           read_only=True),
@@ -177,11 +187,16 @@ class EstimatorNode(Node):
         self.pub_att = self.create_publisher(AttitudeEstimate, 'attitude', COMMAND_QOS)
         self.pub_alt = self.create_publisher(PointStamped, 'altitude', SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, 'diagnostics', COMMAND_QOS)
-        self.create_subscription(Imu, 'imu/data_raw', self.on_imu, SENSOR_QOS)
+        # inputs only from the graph's own bridge and CPG (publisher identity, airpulse_ros.identity)
+        bridge, cpg = p['bridge_node'], p['cpg_node']
+        self.gates = [create_gated_subscription(self, Imu, 'imu/data_raw', self.on_imu, SENSOR_QOS, bridge)]
         if p['use_mag']:
-            self.create_subscription(MagneticField, 'imu/mag', self.on_mag, SENSOR_QOS)
-        self.create_subscription(CpgState, 'cpg/state', self.on_cpg, COMMAND_QOS)
-        self.create_subscription(FluidPressure, 'baro/pressure', self.on_baro, SENSOR_QOS)
+            self.gates.append(create_gated_subscription(
+                self, MagneticField, 'imu/mag', self.on_mag, SENSOR_QOS, bridge))
+        self.gates.append(create_gated_subscription(
+            self, CpgState, 'cpg/state', self.on_cpg, COMMAND_QOS, cpg))
+        self.gates.append(create_gated_subscription(
+            self, FluidPressure, 'baro/pressure', self.on_baro, SENSOR_QOS, bridge))
         self.create_timer(p['diagnostics_period'], timer_callback(self.publish_diagnostics))
         self.add_post_set_parameters_callback(self._on_params)
         self.get_logger().info(
@@ -302,13 +317,15 @@ class EstimatorNode(Node):
     def counters(self) -> dict[str, int]:
         c = self.inputs.counters
         c['dropped_nonfinite_msgs'] += self._bad_msgs
+        c['foreign_messages'] = sum(g.foreign for g in self.gates)
         return c
 
     def publish_diagnostics(self) -> None:
         c = self.counters()
         last = self._last_report
         watched = ('accel_rejected', 'gyro_rejected', 'stamp_rejected', 'stamp_ahead', 'non_monotonic',
-                   'time_gaps', 'time_resets', 'nonfinite_outputs', 'gyro_saturated', 'mag_rejected')
+                   'time_gaps', 'time_resets', 'nonfinite_outputs', 'gyro_saturated', 'mag_rejected',
+                   'foreign_messages')
         new = {k: c[k] - last.get(k, 0) for k in watched if c[k] != last.get(k, 0)}
         self._last_report = dict(c)
         status = DiagnosticStatus()

@@ -40,6 +40,29 @@ def create_identified_subscription(node, msg_type, topic: str,
     return sub
 
 
+def create_gated_subscription(node, msg_type, topic: str, callback: Callable[[object], None], qos,
+                              expected: str) -> PublisherGate:
+    """Subscribe ``topic`` and hand ``callback(msg)`` only the messages of node ``expected``.
+
+    Any other publisher's messages are counted (``gate.foreign``), reported once by name (an error
+    in ``node``'s log) and ignored. Returns the :class:`PublisherGate` (its ``reported`` names who
+    was refused).
+    """
+    gate = PublisherGate(node, topic, expected)
+    check, first_report = gate.check, gate.first_report
+    log = node.get_logger()
+
+    def on_message(msg, gid: bytes | None) -> None:
+        trusted, who = check(gid)
+        if trusted:
+            callback(msg)
+        elif first_report(who):
+            log.error(f'{topic} from {who} ignored: not the graph\'s {expected}')
+
+    gate.subscription = create_identified_subscription(node, msg_type, topic, on_message, qos)
+    return gate
+
+
 class PublisherGate:
     """Trust messages on ``topic`` only from node ``expected`` (in this node's namespace).
 
@@ -57,6 +80,7 @@ class PublisherGate:
         self.ambiguous = False
         self.foreign = 0          # messages ignored
         self.reported: set[str] = set()
+        self.subscription = None  # set by create_gated_subscription
         self._refreshed = -1e9
 
     def refresh(self) -> None:
