@@ -17,6 +17,7 @@ from collections.abc import Callable
 from rclpy.subscription import Subscription
 
 GID_BYTES = 16   # the DDS GUID (prefix + entity id); rmw pads it to its own length
+UNKNOWN_NAME = '_NODE_NAME_UNKNOWN_'   # rmw's node name of an endpoint whose node is not discovered yet
 
 
 def _gid(data) -> bytes:
@@ -67,7 +68,8 @@ class PublisherGate:
     """Trust messages on ``topic`` only from node ``expected`` (in this node's namespace).
 
     :meth:`check` answers from a cache of the graph; an unknown GID refreshes it at most every
-    ``refresh_period`` seconds (a rate limit on graph queries under a flood, not a flight timer).
+    ``refresh_period`` seconds (a rate limit on graph queries under a flood, not a flight timer);
+    a GID the graph named as another node's is refused from the cache (a flood costs no query).
     """
 
     def __init__(self, node, topic: str, expected: str, refresh_period: float = 0.1):
@@ -81,6 +83,7 @@ class PublisherGate:
         self.foreign = 0          # messages ignored
         self.reported: set[str] = set()
         self.subscription = None  # set by create_gated_subscription
+        self.strangers: dict[bytes, str] = {}   # GIDs of other nodes' endpoints -> their names
         self._refreshed = -1e9
 
     def refresh(self) -> None:
@@ -93,6 +96,10 @@ class PublisherGate:
             names[gid] = (node_ns.rstrip('/') + '/' + info.node_name) if node_ns else info.node_name
             if info.node_name == self.expected and node_ns == ns:
                 trusted.add(gid)
+            elif info.node_name and not info.node_name.startswith(UNKNOWN_NAME):
+                # an endpoint keeps its GID for life: never trusted, no graph query again (not while
+                # the rmw does not know its node's name yet: that may still be the expected node)
+                self.strangers[gid] = names[gid]
         self.ambiguous = len(trusted) > 1
         self.trusted = set() if self.ambiguous else trusted
         self.names = names
@@ -101,6 +108,10 @@ class PublisherGate:
         """(trusted, who): who names the publisher (node name) as far as the graph knows it."""
         if gid is not None and gid in self.trusted:
             return True, self.expected
+        stranger = self.strangers.get(gid) if gid is not None else None
+        if stranger is not None:
+            self.foreign += 1
+            return False, stranger
         if time.monotonic() - self._refreshed >= self.refresh_period:
             self.refresh()
             if gid is not None and gid in self.trusted:
