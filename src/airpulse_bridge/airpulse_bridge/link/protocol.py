@@ -32,39 +32,39 @@ import zlib
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
+# The protocol's numbers have one definition for both ends: the board's portable core
+# (firmware/airpulse_fw, installed with this package) defines them and the host imports them
+# (and re-exports them). PROTOCOL_VERSION: header byte 0 (a receiver drops frames of any other
+# version, counted); MAX_TEXT_BYTES: the longest TEXT payload in utf-8 bytes (the encoder
+# truncates longer text); LEVEL_*: the TEXT levels (the numeric levels of Python logging, also
+# used by rclpy); HB_*: the HEARTBEAT flag bits.
+from airpulse_fw.protocol import (
+    FIRMWARE_VERSION_BYTES,
+    HB_ARMED,
+    HB_RC_OVERRIDE,
+    HB_WATCHDOG_TRIPPED,
+    LEVEL_DEBUG,
+    LEVEL_ERROR,
+    LEVEL_FATAL,  # noqa: F401 - re-exported: board_bridge logs board TEXT by level
+    LEVEL_INFO,
+    LEVEL_WARN,  # noqa: F401 - re-exported: board_bridge logs board TEXT by level
+    MAX_TEXT_BYTES,
+    PROTOCOL_VERSION,
+    RC_MAX_CHANNELS,
+    SENDER_BOARD,
+    SENDER_HOST,
+    SEQ_MODULO,
+)
 from cobs import cobs
-
-PROTOCOL_VERSION = 1
-"""Header byte 0. A receiver drops frames of any other version (counted)."""
 
 HEADER = struct.Struct('<BBH')
 CRC = struct.Struct('<I')
 HEADER_SIZE = HEADER.size  # 4
 CRC_SIZE = CRC.size  # 4
-SEQ_MODULO = 1 << 16
-MAX_TEXT_BYTES = 200
-"""Longest TEXT payload (utf-8 bytes); longer text is truncated by the encoder."""
-
-SENDER_HOST = 0
-SENDER_BOARD = 1
-
-# TEXT levels (the numeric levels of Python logging, also used by rclpy).
-LEVEL_DEBUG = 10
-LEVEL_INFO = 20
-LEVEL_WARN = 30
-LEVEL_ERROR = 40
-LEVEL_FATAL = 50
-
-# HEARTBEAT flag bits.
-HB_ARMED = 0x01
-HB_WATCHDOG_TRIPPED = 0x02
-HB_RC_OVERRIDE = 0x04
 HB_FLAGS = HB_ARMED | HB_WATCHDOG_TRIPPED | HB_RC_OVERRIDE
 """Every defined flag bit; a HEARTBEAT with any other bit set is dropped (invalid value)."""
 
-RC_MAX_CHANNELS = 16
 N_SERVOS = 2
-FIRMWARE_VERSION_BYTES = 16
 
 
 class ProtocolError(ValueError):
