@@ -57,6 +57,7 @@ from airpulse_controller.allocation import (
     ChannelSigns,
     Nominal,
 )
+from airpulse_controller.arm_service import arm_service_clients
 from airpulse_controller.control_law import AttitudeControlLaw
 from airpulse_controller.pid import PidGains
 from airpulse_controller.references import (
@@ -407,16 +408,7 @@ class AttitudeControllerNode(Node):
 
     def arm_clients(self) -> list[str]:
         """Nodes with a client of this node's ``arm`` service (a graph query)."""
-        service = self.resolve_service_name('arm')
-        found = []
-        for name, ns in self.get_node_names_and_namespaces():
-            try:
-                clients = self.get_client_names_and_types_by_node(name, ns)
-            except Exception:  # noqa: BLE001 - the node left the graph meanwhile
-                continue
-            if any(c == service for c, _ in clients):
-                found.append(ns.rstrip('/') + '/' + name)
-        return found
+        return arm_service_clients(self)
 
     def _on_link(self, msg: LinkStatus, gid: bytes | None = None) -> None:
         trusted, who = self.link_gate.check(gid)

@@ -14,7 +14,8 @@ import math
 import sys
 import threading
 
-ARM_SERVICE = 'arm'
+from airpulse_controller.arm_service import ARM_SERVICE, arm_service_clients
+
 UNPAUSE_SERVICE = 'sim/unpause'
 
 
@@ -156,18 +157,7 @@ def director_class():
 
         def arm_clients(self) -> list[str]:
             """Nodes other than this one with a client of the controller's ``arm`` service."""
-            service = self.resolve_service_name(ARM_SERVICE)
-            found = []
-            for name, ns in self.get_node_names_and_namespaces():
-                if name == self.get_name() and ns == self.get_namespace():
-                    continue
-                try:
-                    clients = self.get_client_names_and_types_by_node(name, ns)
-                except Exception:  # noqa: BLE001 - the node left the graph meanwhile
-                    continue
-                if any(c == service for c, _ in clients):
-                    found.append(ns.rstrip('/') + '/' + name)
-            return found
+            return arm_service_clients(self)
 
         def missing_nodes(self, names: list[str]) -> list[str]:
             present = set(self.get_node_names())
