@@ -113,3 +113,16 @@ def test_real_log_gyro_wraps_and_unwrap_restores_pitch_rate():
     k = (fixed - raw) / step
     np.testing.assert_allclose(k, np.round(k), atol=1e-9)  # only whole wrap periods added
     assert np.count_nonzero(np.round(k[:, 1])) > 200
+
+
+def test_flapping_interval_is_where_either_servo_leaves_its_parked_pulse(tmp_path):
+    rows = [_row(1000.0, [1400, 1600]),           # start-up row, dropped
+            _row(1010.0, [1400, 1600]),
+            _row(1020.0, [1449, 1600]),            # within 50 us of parked: not flapping
+            _row(1030.0, [1400, 1700]),            # right servo driven
+            _row(1040.0, [1300, 1600]),
+            _row(1050.0, [1400, 1550])]            # 50 us exactly: parked
+    log = read_legacy_csv(_write(tmp_path, _header(['pwm1', 'pwm2']), rows))
+    assert log.flapping_interval() == pytest.approx((1.03, 1.04))
+    parked = read_legacy_csv(_write(tmp_path, _header(['pwm1', 'pwm2']), rows[:3], name='parked.csv'))
+    assert parked.flapping_interval() is None

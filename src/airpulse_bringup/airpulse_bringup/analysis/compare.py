@@ -41,7 +41,7 @@ import numpy as np
 
 from airpulse_bringup.analysis.errors import AnalysisError
 from airpulse_bringup.analysis.flightlog import FlightLog, open_log, stamp_s, times_s
-from airpulse_bringup.analysis.legacy_log import LegacyLog
+from airpulse_bringup.analysis.legacy_log import PARKED_US, LegacyLog
 from airpulse_estimator.heading import heading_from_euler
 
 __all__ = ['PAPER_TABLE', 'FlightTrace', 'compare', 'load_trace', 'main', 'twin_fit']
@@ -49,9 +49,7 @@ __all__ = ['PAPER_TABLE', 'FlightTrace', 'compare', 'load_trace', 'main', 'twin_
 G0 = 9.80665
 RAIL_V = 8.2
 GRID_DT = 0.01
-PARKED_US = (1400.0, 1600.0)
 US_PER_RAD = 896.0
-FLAPPING_US = 50.0
 
 #: The paper's Table "Closed-loop OE identification" (pitch rows; reference -> estimated attitude).
 PAPER_TABLE = {
@@ -101,12 +99,11 @@ def _relative_heading(t, heading):
 
 
 def _legacy_trace(log: LegacyLog) -> FlightTrace:
-    t1, p1 = log.signal('pwm1')
-    t2, p2 = log.signal('pwm2')
-    active = np.r_[t1[np.abs(p1 - PARKED_US[0]) > FLAPPING_US], t2[np.abs(p2 - PARKED_US[1]) > FLAPPING_US]]
-    if not len(active):
+    flight = log.flapping_interval()
+    if flight is None:
         raise AnalysisError(f'{log.path}: the servos never leave their parked pulses: no flight')
-    t0, t_end = float(active.min()), float(active.max())
+    t0, t_end = flight
+    t1, p1 = log.signal('pwm1')
     tp, pitch = log.body_pitch_rad()
     tr, roll = log.body_roll_rad()
     ty, yaw = log.signal('yaw_6')

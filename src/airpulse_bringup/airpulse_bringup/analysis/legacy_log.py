@@ -55,6 +55,12 @@ GYRO_WRAP_DEG_S = 655.36
 
 IMU_SIGNALS = ('ax', 'ay', 'az', 'wx', 'wy', 'wz')
 
+PARKED_US = (1400.0, 1600.0)
+"""The legacy servos' parked (neutral) pulses ``pwm1``/``pwm2`` [us] (airpulse_cpg.servo defaults)."""
+
+FLAPPING_US = 50.0
+"""A pulse this far from its parked value [us]: the wings are driven."""
+
 MOUNTING_NOTE = (
     'legacy mounting applied (examples/flight_logs/README.md): body forward = -ay, left = ax, up = az '
     '(accel g -> m/s^2, gyro deg/s -> rad/s; legacy gyro telemetry is limited to +-327 deg/s and '
@@ -85,6 +91,17 @@ class LegacyLog:
     """File line number (1-based) of the first kept data row."""
 
     # ------------------------------------------------------------------ raw access
+    def flapping_interval(self) -> tuple[float, float] | None:
+        """(first, last) receive time [s] of a servo pulse away from its parked value (the
+        flight); None if the servos never leave them."""
+        t1, p1 = self.signal('pwm1')
+        t2, p2 = self.signal('pwm2')
+        active = np.r_[t1[np.abs(p1 - PARKED_US[0]) > FLAPPING_US],
+                       t2[np.abs(p2 - PARKED_US[1]) > FLAPPING_US]]
+        if not len(active):
+            return None
+        return float(active.min()), float(active.max())
+
     def signal(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """``(t_s, y)`` of one signal; a clear KeyError if the log lacks it."""
         try:

@@ -29,8 +29,6 @@ from airpulse_bringup.analysis.errors import AnalysisError
 from airpulse_bringup.analysis.flightlog import FlightLog, open_log
 from airpulse_bringup.analysis.legacy_log import LegacyLog
 
-PARKED_US = (1400.0, 1600.0)     # legacy servo neutral pulses (airpulse_cpg.servo defaults)
-FLAPPING_US = 50.0               # a pulse this far from neutral: the wings are driven
 HAND_WINDOW_S = 0.3              # initial attitude: median body pitch over this before the start
 MAX_STEPS = 400                  # step profile entries kept (the controller's list parameters)
 
@@ -76,12 +74,10 @@ def _steps(t: np.ndarray, ref_deg: np.ndarray, t0: float, t1: float) -> tuple[li
 
 
 def _from_legacy(log: LegacyLog) -> ReplayReference:
-    t1, p1 = log.signal('pwm1')
-    t2, p2 = log.signal('pwm2')
-    active = np.r_[t1[np.abs(p1 - PARKED_US[0]) > FLAPPING_US], t2[np.abs(p2 - PARKED_US[1]) > FLAPPING_US]]
-    if not len(active):
+    flight = log.flapping_interval()
+    if flight is None:
         raise AnalysisError(f'{log.path}: the servos never leave their parked pulses: no flight to replay')
-    start, end = float(active.min()), float(active.max())
+    start, end = flight
     tr, ref = log.signal('Target_pitch')
     times, levels = _steps(tr, ref, start, end)
     tp, pitch = log.signal('roll_6')                     # body pitch (mounting: legacy_log)
