@@ -143,32 +143,24 @@ class HarmonicRLS:
         return math.hypot(a, b), math.atan2(b, a)
 
     # ------------------------------------------------------------------ recursion
-    def _gain(self, t: float, phase: float | None):
-        """Regressor, gain vector and covariance step; None when the sample is unusable."""
-        if phase is None:
-            if not math.isfinite(t):
-                return None
-            # phase accumulated from the last sample (continuous across a change of f)
-            if self._t_last is None:
-                phi = 0.0
-            else:
-                phi = (self._phi + self._omega * (t - self._t_last)) % TWO_PI
-            self._t_last = t
-            self._phi = phi
-        else:
-            if not math.isfinite(phase):
-                return None
-            phi = phase
-        s = math.sin(phi)
-        co = math.cos(phi)
+    def _advance_phase(self, t: float) -> float:
+        """The fixed-frequency regressor phase at ``t``: accumulated from the last sample, so it
+        stays continuous across a change of f (0 at the first sample)."""
+        phi = 0.0 if self._t_last is None else (self._phi + self._omega * (t - self._t_last)) % TWO_PI
+        self._t_last = t
+        self._phi = phi
+        return phi
+
+    def _covariance_step(self, s: float, co: float) -> tuple[float, float, float]:
+        """Gain vector ``K = P x / (lambda + x^T P x)`` of the regressor ``x = (sin, cos, 1)`` and the
+        covariance step ``P <- (P - K x^T P) / lambda``, guarded (:meth:`_guard`); returns K."""
         p00, p01, p02 = self._p00, self._p01, self._p02
         p11, p12, p22 = self._p11, self._p12, self._p22
         v0 = p00 * s + p01 * co + p02
         v1 = p01 * s + p11 * co + p12
         v2 = p02 * s + p12 * co + p22
         lam = self.forgetting
-        den = lam + s * v0 + co * v1 + v2
-        inv = 1.0 / den
+        inv = 1.0 / (lam + s * v0 + co * v1 + v2)
         k0, k1, k2 = v0 * inv, v1 * inv, v2 * inv
         il = 1.0 / lam
         p00 = (p00 - v0 * k0) * il
@@ -182,6 +174,21 @@ class HarmonicRLS:
             self._p11, self._p12, self._p22 = p11, p12, p22
         else:
             self._guard(p00, p01, p02, p11, p12, p22)
+        return k0, k1, k2
+
+    def _gain(self, t: float, phase: float | None):
+        """Regressor, gain vector and covariance step; None when the sample is unusable."""
+        if phase is None:
+            if not math.isfinite(t):
+                return None
+            phi = self._advance_phase(t)
+        else:
+            if not math.isfinite(phase):
+                return None
+            phi = phase
+        s = math.sin(phi)
+        co = math.cos(phi)
+        k0, k1, k2 = self._covariance_step(s, co)
         return s, co, k0, k1, k2
 
     def update(self, t: float, y: float, phase: float | None = None) -> tuple[float, float, float]:
@@ -216,17 +223,12 @@ class HarmonicRLS:
 
         Both must be finite for the step to happen (else it is skipped and
         counted, and the previous estimates are returned). Same recursion as
-        :meth:`update`, written out inline because it runs once per IMU sample.
+        :meth:`update`; the two estimate updates are written out inline (once per IMU sample).
         """
         if phase is None:
             ok = y0 - y0 == 0.0 and y1 - y1 == 0.0 and t - t == 0.0  # all finite
             if ok:
-                if self._t_last is None:
-                    phi = 0.0
-                else:
-                    phi = (self._phi + self._omega * (t - self._t_last)) % TWO_PI
-                self._t_last = t
-                self._phi = phi
+                phi = self._advance_phase(t)
         else:
             ok = y0 - y0 == 0.0 and y1 - y1 == 0.0 and phase - phase == 0.0
             phi = phase
@@ -240,25 +242,7 @@ class HarmonicRLS:
                 self._c1 = y1
         s = math.sin(phi)
         co = math.cos(phi)
-        p00, p01, p02 = self._p00, self._p01, self._p02
-        p11, p12, p22 = self._p11, self._p12, self._p22
-        v0 = p00 * s + p01 * co + p02
-        v1 = p01 * s + p11 * co + p12
-        v2 = p02 * s + p12 * co + p22
-        lam = self.forgetting
-        inv = 1.0 / (lam + s * v0 + co * v1 + v2)
-        k0, k1, k2 = v0 * inv, v1 * inv, v2 * inv
-        il = 1.0 / lam
-        p00 = (p00 - v0 * k0) * il
-        p11 = (p11 - v1 * k1) * il
-        p22 = (p22 - v2 * k2) * il
-        if p00 > 0.0 and p11 > 0.0 and p22 > 0.0 and p00 + p11 + p22 <= self.p_max:
-            self._p00, self._p11, self._p22 = p00, p11, p22
-            self._p01 = (p01 - v0 * k1) * il
-            self._p02 = (p02 - v0 * k2) * il
-            self._p12 = (p12 - v1 * k2) * il
-        else:
-            self._guard(p00, (p01 - v0 * k1) * il, (p02 - v0 * k2) * il, p11, (p12 - v1 * k2) * il, p22)
+        k0, k1, k2 = self._covariance_step(s, co)
         a, b, c = self._a, self._b, self._c
         e = y0 - (a * s + b * co + c)
         self._a = a = a + k0 * e
