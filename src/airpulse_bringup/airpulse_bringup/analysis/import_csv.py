@@ -158,6 +158,12 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
     from airpulse_ros.qos import COMMAND_QOS, SENSOR_QOS
     from airpulse_ros.stamps import ns_to_stamp
 
+    def _stamped(msg, t_ns: int, frame_id: str = ''):
+        """``msg`` with its header stamped ``t_ns`` [ns] in frame ``frame_id``."""
+        msg.header.stamp = ns_to_stamp(t_ns)
+        msg.header.frame_id = frame_id
+        return msg
+
     bag_path = Path(bag_path)
     if bag_path.exists() and (not bag_path.is_dir() or any(bag_path.iterdir())):
         raise FileExistsError(f'bag {bag_path} already exists and is not an empty directory')
@@ -190,9 +196,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
     saturated = legacy.gyro_saturated()
     ns_imu = _ns(t_imu)
     for k in range(len(t_imu)):
-        m = Imu()
-        m.header.stamp = ns_to_stamp(ns_imu[k])
-        m.header.frame_id = IMU_FRAME_ID
+        m = _stamped(Imu(), ns_imu[k], IMU_FRAME_ID)
         m.orientation_covariance[0] = -1.0
         a, w = m.linear_acceleration, m.angular_velocity
         a.x, a.y, a.z = (float(v) for v in accel[k])
@@ -202,9 +206,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
         tq = legacy.signals['q0'][0]
         q = np.column_stack([hold(*legacy.signals[n], tq) for n in ('q0', 'q1', 'q2', 'q3')])
         for t_ns, v in zip(_ns(tq), q, strict=True):
-            m = QuaternionStamped()
-            m.header.stamp = ns_to_stamp(t_ns)
-            m.header.frame_id = 'board'
+            m = _stamped(QuaternionStamped(), t_ns, 'board')
             qq = m.quaternion
             qq.w, qq.x, qq.y, qq.z = (float(c) for c in v)
             add('legacy/quaternion', t_ns, m)
@@ -212,9 +214,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
         tm = legacy.signals['mx'][0]
         mag = np.column_stack([hold(*legacy.signals[n], tm) for n in ('mx', 'my', 'mz')])
         for t_ns, v in zip(_ns(tm), mag, strict=True):
-            m = Vector3Stamped()
-            m.header.stamp = ns_to_stamp(t_ns)
-            m.header.frame_id = 'board'
+            m = _stamped(Vector3Stamped(), t_ns, 'board')
             m.vector.x, m.vector.y, m.vector.z = (float(c) for c in v)
             add('legacy/mag', t_ns, m)
 
@@ -228,9 +228,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
         rates = hold(t_imu, gyro, te)
         sat = hold(t_imu, saturated, te)
         for k, t_ns in enumerate(_ns(te)):
-            m = AttitudeEstimate()
-            m.header.stamp = ns_to_stamp(t_ns)
-            m.header.frame_id = 'base_link'
+            m = _stamped(AttitudeEstimate(), t_ns, 'base_link')
             m.roll, m.pitch, m.yaw = float(roll6[k]), float(pitch6[k]), float(yaw6[k])
             m.roll_rate, m.pitch_rate, m.yaw_rate = (float(v) for v in rates[k])
             m.pitch_slow, m.roll_slow = float(slow_p[k]), float(slow_r[k])
@@ -241,9 +239,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
         roll9 = -hold(*sig('pitch', rad), t9)
         yaw9 = hold(*sig('yaw', rad), t9)
         for k, t_ns in enumerate(_ns(t9)):
-            m = Vector3Stamped()
-            m.header.stamp = ns_to_stamp(t_ns)
-            m.header.frame_id = 'base_link'
+            m = _stamped(Vector3Stamped(), t_ns, 'base_link')
             m.vector.x, m.vector.y, m.vector.z = float(roll9[k]), float(pitch9[k]), float(yaw9[k])
             add('legacy/euler9', t_ns, m)
 
@@ -252,9 +248,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
         tc, ref_p = sig('Target_pitch', rad)
         ref_y = hold(*sig('Target_roll', rad), tc) if trial == 'yaw' else np.zeros(len(tc))
         for k, t_ns in enumerate(_ns(tc)):
-            m = AttitudeSetpoint()
-            m.header.stamp = ns_to_stamp(t_ns)
-            m.header.frame_id = 'base_link'
+            m = _stamped(AttitudeSetpoint(), t_ns, 'base_link')
             m.pitch, m.yaw, m.track_yaw = float(ref_p[k]), float(ref_y[k]), trial == 'yaw'
             add('attitude/setpoint', t_ns, m)
     if _has(legacy, 'pwm1') and _has(legacy, 'pwm2'):
@@ -263,9 +257,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
         moved = (p1 != DISARMED_PULSES_US[0]) | (p2 != DISARMED_PULSES_US[1])
         armed = (np.cumsum(moved) > 0) & (np.cumsum(moved[::-1])[::-1] > 0)
         for k, t_ns in enumerate(_ns(tp)):
-            m = ServoCommand()
-            m.header.stamp = ns_to_stamp(t_ns)
-            m.header.frame_id = 'base_link'
+            m = _stamped(ServoCommand(), t_ns, 'base_link')
             m.source_stamp = m.header.stamp
             m.sequence = k
             pulses = [int(min(max(round(float(v)), 0), 65535)) for v in (p1[k], p2[k])]
@@ -277,8 +269,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
         tw, i_left = sig('adc', 1e-3)
         i_right = hold(*sig('vol', 1e-3), tw)
         for k, t_ns in enumerate(_ns(tw)):
-            m = PowerStatus()
-            m.header.stamp = ns_to_stamp(t_ns)
+            m = _stamped(PowerStatus(), t_ns)
             m.bus_voltage = SERVO_RAIL_V
             m.servo_current = [float(i_left[k]), float(i_right[k])]
             m.power = SERVO_RAIL_V * (float(i_left[k]) + float(i_right[k]))
@@ -286,9 +277,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
     if _has(legacy, 'alt'):
         ta, alt = sig('alt')
         for t_ns, z in zip(_ns(ta), alt, strict=True):
-            m = PointStamped()
-            m.header.stamp = ns_to_stamp(t_ns)
-            m.header.frame_id = 'map'
+            m = _stamped(PointStamped(), t_ns, 'map')
             m.point.z = float(z)
             add('altitude', t_ns, m)
     if _has(legacy, 'Pitch_offset'):
@@ -300,9 +289,7 @@ def convert(csv_path: str | Path, bag_path: str | Path, *, trial: str = 'auto', 
             log('[WARN] Left_A/Right_A reach |A| >= 0.5 (outside the STAR range); imported as logged')
         ch = Modulation.CHANNEL_STAR if channel == 'star' else Modulation.CHANNEL_OFFSET
         for k, t_ns in enumerate(_ns(to)):
-            m = Modulation()
-            m.header.stamp = ns_to_stamp(t_ns)
-            m.header.frame_id = 'base_link'
+            m = _stamped(Modulation(), t_ns, 'base_link')
             m.source_stamp = m.header.stamp
             m.channel = ch
             m.armed = True
