@@ -125,4 +125,5 @@ def test_flapping_interval_is_where_either_servo_leaves_its_parked_pulse(tmp_pat
     log = read_legacy_csv(_write(tmp_path, _header(['pwm1', 'pwm2']), rows))
     assert log.flapping_interval() == pytest.approx((1.03, 1.04))
     parked = read_legacy_csv(_write(tmp_path, _header(['pwm1', 'pwm2']), rows[:3], name='parked.csv'))
-    assert parked.flapping_interval() is None
+    with pytest.raises(AnalysisError, match='never leave their parked pulses: no flight'):
+        parked.flapping_interval()

@@ -99,10 +99,7 @@ def _relative_heading(t, heading):
 
 
 def _legacy_trace(log: LegacyLog) -> FlightTrace:
-    flight = log.flapping_interval()
-    if flight is None:
-        raise AnalysisError(f'{log.path}: the servos never leave their parked pulses: no flight')
-    t0, t_end = flight
+    t0, t_end = log.flapping_interval()
     t1, p1 = log.signal('pwm1')
     tp, pitch = log.body_pitch_rad()
     tr, roll = log.body_roll_rad()

@@ -91,15 +91,15 @@ class LegacyLog:
     """File line number (1-based) of the first kept data row."""
 
     # ------------------------------------------------------------------ raw access
-    def flapping_interval(self) -> tuple[float, float] | None:
-        """(first, last) receive time [s] of a servo pulse away from its parked value (the
-        flight); None if the servos never leave them."""
+    def flapping_interval(self) -> tuple[float, float]:
+        """(first, last) receive time [s] of a servo pulse away from its parked value: the flight.
+        AnalysisError if the servos never leave them."""
         t1, p1 = self.signal('pwm1')
         t2, p2 = self.signal('pwm2')
         active = np.r_[t1[np.abs(p1 - PARKED_US[0]) > FLAPPING_US],
                        t2[np.abs(p2 - PARKED_US[1]) > FLAPPING_US]]
         if not len(active):
-            return None
+            raise AnalysisError(f'{self.path}: the servos never leave their parked pulses: no flight')
         return float(active.min()), float(active.max())
 
     def signal(self, name: str) -> tuple[np.ndarray, np.ndarray]:

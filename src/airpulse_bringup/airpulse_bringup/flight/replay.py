@@ -74,10 +74,7 @@ def _steps(t: np.ndarray, ref_deg: np.ndarray, t0: float, t1: float) -> tuple[li
 
 
 def _from_legacy(log: LegacyLog) -> ReplayReference:
-    flight = log.flapping_interval()
-    if flight is None:
-        raise AnalysisError(f'{log.path}: the servos never leave their parked pulses: no flight to replay')
-    start, end = flight
+    start, end = log.flapping_interval()
     tr, ref = log.signal('Target_pitch')
     times, levels = _steps(tr, ref, start, end)
     tp, pitch = log.signal('roll_6')                     # body pitch (mounting: legacy_log)
