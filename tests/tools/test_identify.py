@@ -14,7 +14,7 @@ from airpulse_bringup.analysis import identify as ident
 from airpulse_bringup.analysis import oe
 from airpulse_bringup.flight.cli import main as airpulse
 from tests.conftest import FLIGHT_LOG
-from tests.tools.test_bag_reader import stamp, write_test_bag
+from tests.tools.test_reader import stamp, write_test_bag
 
 LOG = FLIGHT_LOG
 

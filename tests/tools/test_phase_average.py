@@ -13,7 +13,7 @@ import pytest
 
 from airpulse_bringup.analysis import phase_average as pa
 from airpulse_bringup.flight.cli import main as airpulse
-from tests.tools.test_bag_reader import stamp, write_test_bag
+from tests.tools.test_reader import stamp, write_test_bag
 
 F0 = 3.25          # Hz, the paper's flapping frequency
 FS = 100.0         # Hz, the stack's rate

@@ -1,4 +1,4 @@
-"""bag_reader: rosbag2-layout MCAP bags and single .mcap files, split files, field paths.
+"""recording.reader: rosbag2-layout MCAP bags and single .mcap files, split files, field paths.
 
 Also holds ``write_test_bag``, the synthetic-bag helper of the other tools tests
 (written with ``mcap`` + ``mcap_ros2.writer.Writer`` directly from plain dicts, fast;
@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from airpulse_bringup.recording import reader as bag_reader
+from airpulse_bringup.recording import reader
 from airpulse_bringup.recording.msgdefs import definition_text as msgdef
 
 
@@ -67,42 +67,42 @@ def _bag(tmp_path, splits=1):
 def test_read_messages_in_time_order_across_splits(tmp_path, splits):
     bag, t0 = _bag(tmp_path, splits)
     assert len(list(bag.glob('*.mcap'))) == splits
-    rows = list(bag_reader.read_messages(bag))
+    rows = list(reader.read_messages(bag))
     assert len(rows) == 75
     times = [t for _, _, t in rows]
     assert times == sorted(times)
     assert {topic for topic, _, _ in rows} == {'/attitude', '/servo/command'}
-    only = list(bag_reader.read_messages(bag, ['servo/command']))
+    only = list(reader.read_messages(bag, ['servo/command']))
     assert len(only) == 25 and all(topic == 'servo/command' for topic, _, _ in only)
     assert only[3][1].angle[1] == pytest.approx(-0.3)
 
 
 def test_load_topics_and_series(tmp_path):
     bag, t0 = _bag(tmp_path, 2)
-    d = bag_reader.load_topics(bag, ['attitude', '/servo/command', 'missing'])
+    d = reader.load_topics(bag, ['attitude', '/servo/command', 'missing'])
     assert len(d['attitude']) == 50 and len(d['/servo/command']) == 25 and d['missing'] == []
-    t, stamp_s, slow, pitch = bag_reader.series(bag, 'attitude', 'header.stamp', 'pitch_slow', 'pitch')
+    t, stamp_s, slow, pitch = reader.series(bag, 'attitude', 'header.stamp', 'pitch_slow', 'pitch')
     assert t[0] == pytest.approx(t0 * 1e-9) and np.allclose(np.diff(t), 0.01, atol=1e-6)
     assert np.allclose(stamp_s - stamp_s[0], np.arange(50) * 0.01, atol=1e-6)
     assert np.allclose(slow, -0.5 + 0.001 * np.arange(50))
-    ts, a0, a1 = bag_reader.series(bag, 'servo/command', 'angle[0]', 'angle[1]', time='header')
+    ts, a0, a1 = reader.series(bag, 'servo/command', 'angle[0]', 'angle[1]', time='header')
     assert np.allclose(a0, 0.1 * np.arange(25)) and np.allclose(a1, -a0)
     assert np.allclose(np.diff(ts), 0.02, atol=1e-6)
-    assert bag_reader.topic_names(bag)['/attitude'] == 'airpulse_msgs/msg/AttitudeEstimate'
+    assert reader.topic_names(bag)['/attitude'] == 'airpulse_msgs/msg/AttitudeEstimate'
 
 
 def test_single_mcap_file_and_errors(tmp_path):
     bag, _ = _bag(tmp_path, 1)
     single = next(bag.glob('*.mcap'))
-    assert len(list(bag_reader.read_messages(single, 'attitude'))) == 50
-    with pytest.raises(bag_reader.BagError, match='no field'):
-        bag_reader.series(bag, 'attitude', 'no_such_field')
-    with pytest.raises(bag_reader.BagError, match='no messages on topic'):
-        bag_reader.series(bag, 'cpg/state', 'phase_left')
-    with pytest.raises(bag_reader.BagError, match='no such bag'):
-        list(bag_reader.read_messages(tmp_path / 'nope'))
-    with pytest.raises(bag_reader.BagError, match='bad field path'):
-        bag_reader.get_field(object(), 'a..b')
+    assert len(list(reader.read_messages(single, 'attitude'))) == 50
+    with pytest.raises(reader.BagError, match='no field'):
+        reader.series(bag, 'attitude', 'no_such_field')
+    with pytest.raises(reader.BagError, match='no messages on topic'):
+        reader.series(bag, 'cpg/state', 'phase_left')
+    with pytest.raises(reader.BagError, match='no such bag'):
+        list(reader.read_messages(tmp_path / 'nope'))
+    with pytest.raises(reader.BagError, match='bad field path'):
+        reader.get_field(object(), 'a..b')
 
 
 def test_truncated_split_file_reads_complete_part(tmp_path):
@@ -119,7 +119,7 @@ def test_truncated_split_file_reads_complete_part(tmp_path):
         w.finish()
     data = f.read_bytes()
     f.write_bytes(data[: len(data) // 2])
-    t, slow = bag_reader.series(bag, 'attitude', 'pitch_slow')
+    t, slow = reader.series(bag, 'attitude', 'pitch_slow')
     assert 5 < len(slow) < 40
     assert np.allclose(slow, np.arange(len(slow)))
 
@@ -139,6 +139,6 @@ def test_reads_a_bag_written_by_bag_writer(tmp_path):
         m.phase_left = 0.2 * i
         w.write_message('cpg/state', m, t0 + i * 10_000_000)
     w.close()
-    t, stamp_s, phase = bag_reader.series(path, 'cpg/state', 'header.stamp', 'phase_left')
+    t, stamp_s, phase = reader.series(path, 'cpg/state', 'header.stamp', 'phase_left')
     assert np.allclose(phase, 0.2 * np.arange(30))
     assert np.allclose(stamp_s - t, 0.0, atol=1e-6)
