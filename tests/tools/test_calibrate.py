@@ -64,6 +64,7 @@ def _example_reference():
     return reference_from_log(FLIGHT_LOG)
 
 
+@pytest.mark.slow   # among the slowest of tests/tools: make test runs it, make test-fast not
 def test_twin_flies_the_replayed_reference_of_the_example_log():
     """Measured: the in-process twin and the ROS graph (`airpulse sim --reference-from`) agree on
     this replay to about 1 % fit and 0.1 g (graph, before the calibrated lever arm: fit 8.9 %,
@@ -122,6 +123,7 @@ def test_onboard_pid_fit_recovers_a_known_clamped_controller():
     assert pid.rms_deg < 0.01 and pid.named['rms_deg'] > 0.1      # the named gains 0.6/0.55/0.05 do not
 
 
+@pytest.mark.slow   # among the slowest of tests/tools: make test runs it, make test-fast not
 def test_the_example_trial_board_clamps_its_integral_term():
     """Measured on the shipped trial: Kp/Ki/Kd 0.61/0.45/0.038 (the paper's appendix 0.6/0.45/0.05,
     not the file name's Ki 0.55), |Ki int e| <= 1.35 deg, residual 1.09 of a 4.70 deg command;

@@ -117,6 +117,7 @@ def _bag(tmp_path):
         'attitude': ('airpulse_msgs/msg/AttitudeEstimate', att)})
 
 
+@pytest.mark.slow   # among the slowest of tests/tools: make test runs it, make test-fast not
 def test_command_on_a_bag_writes_json_and_plot(tmp_path, capsys):
     bag = _bag(tmp_path)
     data = ident.load_io(bag, 'pitch', 'reference')

@@ -34,6 +34,7 @@ def log_path(flight_log, tmp_path_factory) -> Path:
     return path
 
 
+@pytest.mark.slow   # among the slowest of tests/tools: make test runs it, make test-fast not
 def test_reads_the_compressed_log_as_it_is(flight_log, log_path, tmp_path):
     assert flight_log.suffix == '.gz'
     assert import_csv.main([str(flight_log), str(tmp_path / 'gz')]) == 0
@@ -185,6 +186,7 @@ def test_refuses_an_existing_bag(log_path, imported, capsys):
     assert read_all(imported)   # untouched and still readable
 
 
+@pytest.mark.slow   # among the slowest of tests/tools: make test runs it, make test-fast not
 def test_yaw_trial(log_path, tmp_path):
     """A yaw trial (Roll_offset, the differential command, non-zero): Target_roll is the yaw
     reference, tracked; Roll_offset becomes delta_d with delta_L/R = delta_s -/+ delta_d."""

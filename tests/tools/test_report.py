@@ -239,6 +239,7 @@ def test_yaw_is_the_heading_through_minus_90_pitch(tmp_path):
     assert summary['yaw']['max_abs_error_deg'] == pytest.approx(YAW_ERR_DEG, abs=1e-6)
 
 
+@pytest.mark.slow   # among the slowest of tests/tools: make test runs it, make test-fast not
 def test_resettling_after_a_failsafe_is_not_tracking(tmp_path):
     bag = tmp_path / 'flight'
     make_sim_bag(bag, failsafe=(8.0, 8.2))
