@@ -73,10 +73,11 @@ from airpulse_controller.references import (
 from airpulse_controller.supervisor import FreshnessConfig, Output, Supervisor
 from airpulse_estimator.heading import heading_from_euler
 from airpulse_msgs.msg import AttitudeEstimate, AttitudeSetpoint, ControllerStatus, LinkStatus, Modulation
-from airpulse_ros import COMMAND_QOS, STATE_QOS, ns_to_stamp, run_node, stamp_to_ns
+from airpulse_ros import COMMAND_QOS, STATE_QOS, run_node, stamp_to_ns
 from airpulse_ros.identity import PublisherGate, create_identified_subscription
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
 from airpulse_ros.realtime import declare_realtime, timer_callback
+from airpulse_ros.stamps import clock_ns
 
 DEG = math.pi / 180.0
 
@@ -285,6 +286,11 @@ class AttitudeControllerNode(Node):
             self.reference_at, auto_arm=self.p['auto_arm'], disarm_on_link_loss=self.disarm_on_link_loss)
         self._last_ref: Reference | None = None
         self._logged: dict[str, float] = {}
+        self._clock_ns = clock_ns(self.get_clock())   # the node clock, read once per message
+        self._mod = Modulation(check_fields=False)
+        self._mod.header.frame_id = 'base_link'
+        self._status = ControllerStatus(check_fields=False)
+        self._status.header.frame_id = 'base_link'
 
         self.mod_pub = self.create_publisher(Modulation, 'control/modulation', COMMAND_QOS)
         self.status_pub = self.create_publisher(ControllerStatus, 'control/status', COMMAND_QOS)
@@ -373,10 +379,12 @@ class AttitudeControllerNode(Node):
         return self.supervisor.failsafe_reason
 
     def _now_ns(self) -> int:
-        return self.get_clock().now().nanoseconds
+        return self._clock_ns()
 
     def _log_events(self) -> None:
         # throttled per event key (rclpy throttles per call site, whatever the text and severity)
+        if not self.supervisor.events:
+            return   # the common case: nothing to say
         for e in self.supervisor.drain_events():
             if e.throttle:
                 now = time.monotonic()
@@ -451,47 +459,58 @@ class AttitudeControllerNode(Node):
 
     # -- output --------------------------------------------------------------
     def _publish(self, out: Output) -> None:
+        # the two outputs are pre-built (check_fields off: every value set is a float, bool, str or
+        # bounded int of the law) and refilled per output, every field each time (as a new message
+        # would be: 0.0 where this output has no value); publish() serialises at once
         cmd, ref, pitch, yaw = out.command, out.reference, out.pitch, out.yaw
         sv = self.supervisor
-        stamp = ns_to_stamp(max(out.stamp_ns, 0))
-        m = Modulation()
-        m.header.stamp = stamp
-        m.header.frame_id = 'base_link'
-        m.source_stamp = stamp
-        m.channel = int(cmd.channel)
-        m.armed = out.armed
+        sec, nanosec = divmod(max(out.stamp_ns, 0), 1_000_000_000)
+        armed = bool(out.armed)
+        channel = int(cmd.channel)
+        m = self._mod
+        st = m.header.stamp
+        st.sec, st.nanosec = sec, nanosec
+        st = m.source_stamp
+        st.sec, st.nanosec = sec, nanosec
+        m.channel = channel
+        m.armed = armed
         m.delta_s, m.delta_d, m.a_s, m.a_d = cmd.delta_s, cmd.delta_d, cmd.a_s, cmd.a_d
         m.delta_left, m.delta_right = cmd.delta_left, cmd.delta_right
         m.a_left, m.a_right = cmd.a_left, cmd.a_right
         m.amplitude, m.frequency = cmd.amplitude, cmd.frequency
         self.mod_pub.publish(m)
 
-        s = ControllerStatus()
-        s.header.stamp = stamp
-        s.header.frame_id = 'base_link'
-        s.armed = out.armed
-        s.failsafe = bool(sv.failsafe_reason)
-        s.failsafe_reason = sv.failsafe_reason
-        s.channel = int(cmd.channel)
+        s = self._status
+        st = s.header.stamp
+        st.sec, st.nanosec = sec, nanosec
+        s.armed = armed
+        reason = sv.failsafe_reason
+        s.failsafe = bool(reason)
+        s.failsafe_reason = reason
+        s.channel = channel
         s.pitch_feedback, s.yaw_feedback = sv.last_feedback
         if ref is not None:
             self._last_ref = ref
         ref = ref or self._last_ref
         if ref is not None:
-            s.pitch_reference = ref.pitch
-            s.yaw_reference = ref.yaw
+            s.pitch_reference, s.yaw_reference = ref.pitch, ref.yaw
+        else:
+            s.pitch_reference = s.yaw_reference = 0.0
         s.pitch_integral = self.law.pitch.integral
         s.yaw_integral = self.law.yaw.integral
         if pitch is not None:
             s.pitch_error, s.pitch_virtual = pitch.error, pitch.nu
+        else:
+            s.pitch_error = s.pitch_virtual = 0.0
         if yaw is not None:
             s.yaw_error, s.yaw_virtual = yaw.error, yaw.nu
-        s.pitch_command, s.pitch_saturated = cmd.pitch_command, cmd.pitch_saturated
-        s.yaw_command, s.yaw_saturated = cmd.yaw_command, cmd.yaw_saturated
+        else:
+            s.yaw_error = s.yaw_virtual = 0.0
+        s.pitch_command, s.pitch_saturated = cmd.pitch_command, bool(cmd.pitch_saturated)
+        s.yaw_command, s.yaw_saturated = cmd.yaw_command, bool(cmd.yaw_saturated)
         s.estimates_received = sv.estimates_received
         s.failsafe_count = sv.failsafe_count
         self.status_pub.publish(s)
-
 
 def main(args=None) -> int:
     return run_node(AttitudeControllerNode, args)

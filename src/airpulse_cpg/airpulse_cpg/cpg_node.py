@@ -66,6 +66,8 @@ from airpulse_ros import COMMAND_QOS, ns_to_stamp, run_node, stamp_to_ns
 from airpulse_ros.identity import PublisherGate, create_identified_subscription
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
 from airpulse_ros.realtime import declare_realtime, timer_callback
+from airpulse_ros.stamps import clock_ns
+from airpulse_ros.throttle import LogThrottle
 
 DEG = math.pi / 180.0
 MODES = ('slaved', 'timer')
@@ -171,6 +173,9 @@ class StarCpgNode(Node):
         self._last_rx_ns: int | None = None
         self._last_step_ns: int | None = None
         self._h = 1.0 / self.rate_hz
+        self._clock_ns = clock_ns(self.get_clock())   # the node clock, read once per message
+        self._limited_log = LogThrottle(1.0)   # a line per second at most (airpulse_ros.throttle)
+        self._bad_log = LogThrottle(1.0)
 
         # the two outputs are pre-built (check_fields off: every value set is a finite float or a
         # bounded int) and refilled per step; publish() serialises at once, so reuse is safe
@@ -201,7 +206,7 @@ class StarCpgNode(Node):
 
     # -- input --------------------------------------------------------------------------------------
     def _now_ns(self) -> int:
-        return self.get_clock().now().nanoseconds
+        return self._clock_ns()
 
     def _valid(self, m: Modulation) -> str | None:
         if m.armed and m.frequency > 0.0 and 0.0 <= m.amplitude <= math.pi / 2.0 and math.isfinite(
@@ -230,8 +235,9 @@ class StarCpgNode(Node):
         problem = self._valid(msg)
         if problem is not None:
             self.bad_messages += 1
-            self.get_logger().warning(f'control/modulation skipped ({self.bad_messages} so far): {problem}',
-                                      throttle_duration_sec=1.0)
+            if self._bad_log.due():
+                self.get_logger().warning(
+                    f'control/modulation skipped ({self.bad_messages} so far): {problem}')
             return
         # never before the sample it reflects (under use_sim_time the /clock may trail the stream)
         now = max(self._now_ns(), stamp_to_ns(msg.source_stamp))
@@ -313,17 +319,14 @@ class StarCpgNode(Node):
         else:
             park = self.p['park_angle_deg'] * DEG
             y = (park, park)
-        angles, pulses, limited = [], [], False
-        for servo, angle in zip(self.servos, y, strict=True):
-            a, lim = servo.limit_angle(angle)
-            pulse, _ = servo.angle_to_pulse(a)
-            angles.append(a)
-            pulses.append(pulse)
-            limited |= lim
-        if limited:
+        left_servo, right_servo = self.servos
+        angle_l, pulse_l, limited_l = left_servo.command(y[0])
+        angle_r, pulse_r, limited_r = right_servo.command(y[1])
+        if limited_l or limited_r:
             self.servo_limited_count += 1
-            self.get_logger().warning(f'stroke angle beyond the servo limits, clamped '
-                                      f'({self.servo_limited_count} steps so far)', throttle_duration_sec=1.0)
+            if self._limited_log.due():
+                self.get_logger().warning(f'stroke angle beyond the servo limits, clamped '
+                                          f'({self.servo_limited_count} steps so far)')
         sec, nanosec = divmod(max(now, 0), 1_000_000_000)
         cmd = self._cmd
         stamp = cmd.header.stamp
@@ -331,8 +334,10 @@ class StarCpgNode(Node):
         cmd.source_stamp = self._source_stamp
         cmd.sequence = self.sequence
         self.sequence = (self.sequence + 1) % _U32
-        cmd.angle[0], cmd.angle[1] = angles
-        cmd.pulse_us[0], cmd.pulse_us[1] = pulses
+        angle = cmd.angle
+        angle[0], angle[1] = angle_l, angle_r
+        pulse_us = cmd.pulse_us
+        pulse_us[0], pulse_us[1] = pulse_l, pulse_r
         cmd.armed = self.armed
 
         left, right = self.cpg.left.state, self.cpg.right.state

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 PULSE_RANGE_US = (400.0, 2600.0)   # sanity range for any hobby servo pulse
 
@@ -73,6 +74,24 @@ class ServoCalibration:
         lo, hi = self.angle_limits()
         limited = min(max(float(angle), lo), hi)
         return limited, limited != angle
+
+    @cached_property
+    def _limits(self) -> tuple[float, float]:
+        return self.angle_limits()   # computed once: the calibration is frozen
+
+    def command(self, angle: float) -> tuple[float, int, bool]:
+        """``(angle limited, its pulse [us], whether it was limited)``: :meth:`limit_angle` then
+        :meth:`angle_to_pulse` of the limited angle, in one call (the CPG's per-step path).
+
+        Raises ValueError for a non-finite angle: a NaN never reaches a servo.
+        """
+        if not isinstance(angle, (int, float)) or not math.isfinite(angle):
+            raise ValueError(f'servo angle must be a finite number, got {angle!r}')
+        lo, hi = self._limits
+        limited = min(max(float(angle), lo), hi)
+        pulse = self.neutral_us + self.direction * self.us_per_rad * limited
+        pulse = min(max(pulse, self.min_us), self.max_us)
+        return limited, int(round(pulse)), limited != angle
 
     def angle_to_pulse(self, angle: float) -> tuple[int, bool]:
         """``(pulse width [us] as an integer within [min_us, max_us], whether it was limited)``."""

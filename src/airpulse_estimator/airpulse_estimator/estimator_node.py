@@ -78,6 +78,7 @@ from airpulse_ros import COMMAND_QOS, SENSOR_QOS, run_node
 from airpulse_ros.identity import create_gated_subscription
 from airpulse_ros.params import Param, declare_parameters
 from airpulse_ros.realtime import declare_realtime, timer_callback
+from airpulse_ros.stamps import clock_ns
 
 DEG = math.pi / 180.0
 
@@ -182,6 +183,7 @@ class EstimatorNode(Node):
         self._imu_out = Imu(check_fields=False)
         self._cov_set = None
         self._gcov_key = self._acov_key = None
+        self._clock_ns = clock_ns(self.get_clock())   # the node clock, read once per message
 
         self.pub_imu = self.create_publisher(Imu, 'imu/data', SENSOR_QOS)
         self.pub_att = self.create_publisher(AttitudeEstimate, 'attitude', COMMAND_QOS)
@@ -216,7 +218,7 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------------ inputs
     # receive times: the node clock at the callback, the clock of the stamps (docs/architecture.md, "Time")
     def _now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        return self._clock_ns() * 1e-9
 
     def on_mag(self, msg: MagneticField) -> None:
         f = msg.magnetic_field

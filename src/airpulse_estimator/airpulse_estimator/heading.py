@@ -55,7 +55,9 @@ def heading_from_euler(roll, pitch, yaw):
     then :func:`heading_from_quaternion`. Accepts scalars or numpy arrays of equal shape; a
     non-finite angle gives NaN.
     """
-    if any(isinstance(v, np.ndarray) for v in (roll, pitch, yaw)):
+    if type(roll) is float and type(pitch) is float and type(yaw) is float:
+        pass   # the per-message case (a node's callback): the scalar formulas below at once
+    elif any(isinstance(v, np.ndarray) for v in (roll, pitch, yaw)):
         cr, sr = np.cos(0.5 * np.asarray(roll, float)), np.sin(0.5 * np.asarray(roll, float))
         cp, sp = np.cos(0.5 * np.asarray(pitch, float)), np.sin(0.5 * np.asarray(pitch, float))
         cy, sy = np.cos(0.5 * np.asarray(yaw, float)), np.sin(0.5 * np.asarray(yaw, float))

@@ -31,12 +31,15 @@ def make_executor(kind: str, context=None):
 
 def spin(executor, context=None, stop: threading.Event | None = None) -> None:
     """Spin until the context shuts down or ``stop`` is set. A ``spin_once`` loop rather than
-    ``spin()``: rclpy 9.1.2's ``EventsExecutor.spin()`` never fires timers."""
-    ok = (lambda: context.ok()) if context is not None else rclpy.ok
+    ``spin()``: rclpy 9.1.2's ``EventsExecutor.spin()`` never fires timers. The loop runs once per
+    callback (each message of the flight chain): the names it calls are bound once."""
+    ok = (context or rclpy.get_default_context()).ok
+    stopped = stop.is_set if stop is not None else (lambda: False)
+    spin_once = executor.spin_once
     failures = 0
-    while ok() and not (stop is not None and stop.is_set()):
+    while ok() and not stopped():
         try:
-            executor.spin_once(timeout_sec=0.1)
+            spin_once(timeout_sec=0.1)
             failures = 0
         except RuntimeError as exc:
             # rclpy 9.1.2 occasionally fails to take one message whose publisher is going
