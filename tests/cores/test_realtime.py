@@ -67,10 +67,14 @@ def test_gc_frozen_after_start_up_and_collected_only_at_the_known_point():
         realtime._last_collect = time.monotonic()
         rt.collect()                           # within the period of the last one: nothing
         assert [s['collections'] for s in gc.get_stats()] == before and gc.get_count()[0] >= 50000
+        keep = [Cycle() for _ in range(1000)]   # alive across the collection
+        frozen = gc.get_freeze_count()
         realtime._last_collect -= 1.0
         rt.collect()                           # the period is over: one full collection
         assert gc.get_stats()[2]['collections'] == before[2] + 1 and gc.get_count()[0] < 1000
         assert gc.get_stats()[2]['collected'] >= 50000
+        # its survivors are frozen too: the next collection scans only what is new since
+        assert gc.get_freeze_count() >= frozen + len(keep)
         print('ok', said)
     ''')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)

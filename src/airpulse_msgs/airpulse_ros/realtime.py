@@ -15,8 +15,10 @@ recorder or the ground station):
   then out of the collector's sight (:func:`gc.freeze`) and disables automatic
   collection, so no collection runs inside a message callback; the young garbage is
   collected at a known point instead, every ``realtime.gc_period`` seconds from a
-  timer callback of its own (:meth:`Realtime.collect`). ``python`` leaves Python's
-  collector as it is.
+  timer callback of its own (:meth:`Realtime.collect`), and what survives it is frozen
+  too, so each collection scans only the objects made since the previous one (a cycle
+  among frozen objects is never collected: the flight chain makes none per message).
+  ``python`` leaves Python's collector as it is.
 
 Where the process may not (no CAP_SYS_NICE and an rtprio limit of 0, no CAP_IPC_LOCK
 and a small memlock limit) it says so once per process, naming what it could not do,
@@ -267,7 +269,7 @@ class Realtime:
             problems.append(f'SCHED_FIFO priority {priority}: {_why(exc)}')
         if s.gc == 'freeze' and process_wide:
             freeze_gc()
-            done.append(f'GC frozen (a full collection every {s.gc_period:g} s from a timer)')
+            done.append(f'GC frozen (a collection of what is new every {s.gc_period:g} s from a timer)')
         if problems:
             self._warn_once(problems)
         if count:
@@ -288,6 +290,10 @@ class Realtime:
             return
         _last_collect = now
         gc.collect()
+        # the survivors join the frozen start-up objects: the next collection scans only what is
+        # new since this one (a full collection rescanning every survivor of the flight took
+        # 1.5-3 ms per second in the composed host at 1 kHz, a stall the chain queues behind)
+        gc.freeze()
 
 
 def timer_callback(callback: Callable[[], None]) -> Callable[[], None]:
