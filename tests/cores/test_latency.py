@@ -22,8 +22,19 @@ def test_first_command_per_sample_is_recorded_and_overtaken_samples_are_counted(
     assert lat.percentiles() == (50e-9, 50e-9, 1)
     lat.close()
     lat.close()                                                 # idempotent
-    assert log.read_text().splitlines() == ['1000,10000,-1', '1001,10100,-1', '1002,10200,-1',
-                                            '1003,10300,10350']
+    assert log.read_text().splitlines() == ['1000,10000,-1,1', '1001,10100,-1,1', '1002,10200,-1,1',
+                                            '1003,10300,10350,1']
+
+
+def test_the_log_says_whether_the_command_was_armed(tmp_path):
+    log = tmp_path / 'latency.csv'
+    lat = LatencyTracker(str(log))
+    for k in range(3):
+        lat.imu_in(stamp_ns=k, arrival_ns=100 + k)
+    assert lat.command_sent(1, sent_ns=150, armed=False) is True
+    assert lat.command_sent(2, sent_ns=160, armed=True) is True
+    lat.close()
+    assert log.read_text().splitlines() == ['0,100,-1,0', '1,101,150,0', '2,102,160,1']
 
 
 def test_only_the_newest_samples_are_kept():

@@ -33,5 +33,8 @@ def test_bench_latency_json_has_the_floor_rows_and_each_case(tmp_path):
     assert 'error' not in case, case
     assert case['frames'] > 0 and 0.0 <= case['loss_pct'] <= 100.0
     assert case['p50_ms'] <= case['p99_ms'] <= case['max_ms']
+    # the armed flight is part of the whole run (disarmed start-up and end included)
+    whole = case['whole_run']
+    assert whole['frames'] >= case['frames'] and whole['seconds'] >= case['armed_seconds'] > 0
     assert set(case['cpu_ms_per_frame']) >= {'board_bridge', 'estimator', 'attitude_controller', 'star_cpg'}
     assert 'CPU per IMU frame' in run.stdout and 'floor' in run.stdout

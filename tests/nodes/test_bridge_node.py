@@ -317,8 +317,8 @@ def test_bridge_end_to_end_with_reconnect(ros_context, tmp_path, kind):
         node.close()
         board.close()
     lines = (tmp_path / 'latency.csv').read_text().splitlines()
-    assert lines[-1] == f'{key},{arrival},{sent}'
-    assert len(lines) == 1 + node.latency.superseded and all(x.endswith(',-1') for x in lines[:-1])
+    assert lines[-1] == f'{key},{arrival},{sent},1'      # the command was armed
+    assert len(lines) == 1 + node.latency.superseded and all(x.endswith(',-1,1') for x in lines[:-1])
 
 
 def test_board_declared_lost_after_timeout(ros_context, tmp_path):

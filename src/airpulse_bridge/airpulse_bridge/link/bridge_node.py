@@ -88,7 +88,8 @@ from airpulse_ros import COMMAND_QOS, SENSOR_QOS, STATE_QOS, run_node
 from airpulse_ros.identity import PublisherGate, create_identified_subscription
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
 from airpulse_ros.realtime import declare_realtime, timer_callback
-from airpulse_ros.stamps import ns_to_stamp, stamp_to_ns
+from airpulse_ros.stamps import clock_ns, ns_to_stamp, stamp_to_ns
+from airpulse_ros.throttle import LogThrottle
 
 HOST_FIRMWARE = 'airpulse-host'
 DIAGNOSTIC_LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
@@ -168,6 +169,8 @@ class BoardBridge(Node):
         self._finished = False  # close() done
         self._lock = threading.Lock()
         self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        self._clock_ns = clock_ns(self.get_clock())   # the node clock without a Time per read
+        self._clamp_log = LogThrottle(1.0)            # a line per second at most (airpulse_ros.throttle)
 
         # board state (written by the link thread, read by timers, under self._lock)
         self.supervisor = LinkSupervisor(self.p['connection_timeout'], self.p['imu_timeout'], self._now_ns())
@@ -212,7 +215,7 @@ class BoardBridge(Node):
 
     def _now_ns(self) -> int:
         """The clock of this node's timeouts: sim time under use_sim_time, else monotonic."""
-        return self.get_clock().now().nanoseconds if self._sim_time else time.monotonic_ns()
+        return self._clock_ns() if self._sim_time else time.monotonic_ns()
 
     # ------------------------------------------------------------------ parameters / timers
     def _make_timers(self) -> None:
@@ -280,7 +283,7 @@ class BoardBridge(Node):
 
     def _dispatch(self, pairs, arrival_mono: int) -> None:
         # arrival on the node clock (ROS time), read right after the port read
-        arrival = arrival_mono + (self.get_clock().now().nanoseconds - time.monotonic_ns())
+        arrival = arrival_mono + (self._clock_ns() - time.monotonic_ns())
         for _seq, m in pairs:
             t = type(m)
             if t is proto.Imu:
@@ -400,10 +403,10 @@ class BoardBridge(Node):
     def _clamp_pulses(self, msg: ServoCommand) -> tuple[int, int]:
         """Pulses inside the calibrated servo limits, whatever the command says (counted)."""
         out, clamped = self.servo_limits.clamp(msg.pulse_us)
-        if clamped:
+        if clamped and self._clamp_log.due():
             self.get_logger().warning(f'servo/command pulses {list(msg.pulse_us)} us outside the calibrated '
                                       f'limits {list(self.servo_limits.limits)}: clamped to {list(out)} '
-                                      f'({self.servo_limits.clamped} so far)', throttle_duration_sec=1.0)
+                                      f'({self.servo_limits.clamped} so far)')
         return out
 
     def _on_servo(self, msg: ServoCommand, gid: bytes | None = None) -> None:
@@ -426,7 +429,7 @@ class BoardBridge(Node):
             return
         if not self.link.send_message(cmd):
             return
-        self.latency.command_sent(stamp_to_ns(msg.source_stamp), time.monotonic_ns())
+        self.latency.command_sent(stamp_to_ns(msg.source_stamp), time.monotonic_ns(), cmd.armed)
 
     def _send_heartbeat(self) -> None:
         now = self._now_ns()

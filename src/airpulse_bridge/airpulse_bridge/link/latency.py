@@ -4,8 +4,10 @@
 for it (:meth:`LatencyTracker.imu_in`); a ServoCommand whose ``source_stamp`` equals such a stamp
 closes the sample (:meth:`LatencyTracker.command_sent`, the first command per IMU sample):
 ``imu_stamp_ns,arrival_ns,sent_ns`` is recorded, and appended as CSV to the latency log when one is
-open. IMU frames that arrived before the matched one and never got a command of their own were
-overtaken: counted in :attr:`LatencyTracker.superseded` and logged with ``sent_ns`` = -1.
+open, with a fourth column ``armed`` (1 or 0: the command's ``armed``, so a reader can tell the
+flight from the disarmed start-up and end). IMU frames that arrived before the matched one and never
+got a command of their own were overtaken: counted in :attr:`LatencyTracker.superseded` and logged
+with ``sent_ns`` = -1 (and the ``armed`` of the command that overtook them).
 """
 
 from __future__ import annotations
@@ -47,9 +49,9 @@ class LatencyTracker:
         with self._lock:
             return stamp_ns in self._arrivals
 
-    def command_sent(self, source_stamp_ns: int, sent_ns: int) -> bool:
-        """A SERVO_CMD sent at ``sent_ns`` for the sample stamped ``source_stamp_ns``; True if it is
-        the first for a remembered sample (recorded)."""
+    def command_sent(self, source_stamp_ns: int, sent_ns: int, armed: bool = True) -> bool:
+        """A SERVO_CMD (``armed`` or not) sent at ``sent_ns`` for the sample stamped
+        ``source_stamp_ns``; True if it is the first for a remembered sample (recorded)."""
         superseded = []
         arrival = None
         with self._lock:
@@ -68,9 +70,10 @@ class LatencyTracker:
         self.records.append((source_stamp_ns, arrival, sent_ns))
         self._latency_ns.append(sent_ns - arrival)
         if self._file is not None:
+            a = 1 if armed else 0
             for old_key, old_arrival in superseded:
-                self._file.write(f'{old_key},{old_arrival},-1\n')
-            self._file.write(f'{source_stamp_ns},{arrival},{sent_ns}\n')
+                self._file.write(f'{old_key},{old_arrival},-1,{a}\n')
+            self._file.write(f'{source_stamp_ns},{arrival},{sent_ns},{a}\n')
         return True
 
     def percentiles(self) -> tuple[float, float, int]:

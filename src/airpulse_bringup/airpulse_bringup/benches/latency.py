@@ -9,8 +9,13 @@ vs composed on the EventsExecutor), IMU rate (100 Hz, 1 kHz) and CPG mode
 (``slaved``: one servo step per modulation; ``timer``: own 100 Hz/1 kHz timer,
 which adds up to one servo period of waiting), with message loss = IMU frames
 that arrived at the bridge in the armed window and never produced a SERVO_CMD
-(overtaken by a later frame). Frames the simulated board never sent (its clock
-holds while its process is not scheduled) are not loss; they are counted apart.
+(overtaken by a later frame). The armed window runs from the first to the last
+frame whose SERVO_CMD was armed (the bridge's latency log says so per frame); the
+last column gives p99 and loss over the whole run as well, from the first commanded
+frame of the disarmed start-up (the graph still forming: discovery, the identity
+gates learning the publishers, the controller's failsafe until fresh estimates).
+Frames the simulated board never sent (its clock holds while its process is not
+scheduled) are not loss; they are counted apart.
 
 Every case runs twice: with the flight nodes' real-time scheduling (their ``realtime``
 sections: SCHED_FIFO, locked memory, frozen GC; airpulse_ros/realtime.py) and without
@@ -157,7 +162,11 @@ def measure(composed: bool, imu_rate: int, cpg_mode: str, realtime: bool, durati
                  'star_cpg.use_sim_time=false', 'recorder.use_sim_time=false',
                  f'sim_board.imu_rate_hz={imu_rate}', f'board_bridge.latency_log={log}',
                  f'star_cpg.mode={cpg_mode}', f'star_cpg.servo_rate_hz={imu_rate}',
-                 f'estimator.constant_dt={1.0 / imu_rate}', *sets):
+                 f'estimator.constant_dt={1.0 / imu_rate}',
+                 # one IMU frame on the link per sample, as the real board sends them (the
+                 # simulator's default 2 ms chunk sends a 1 kHz stream in pairs: the second of
+                 # each pair would wait behind the first)
+                 f'sim_board.chunk_ms={min(2.0, max(1.0, 1000.0 / imu_rate)):g}', *sets):
         argv += ['--set', item]
     args = sim_parser().parse_args(argv)   # every option of airpulse sim at its default otherwise
     with CpuSampler(f'{bag}.logs', composed) as sampler:
@@ -167,22 +176,47 @@ def measure(composed: bool, imu_rate: int, cpg_mode: str, realtime: bool, durati
     data = np.loadtxt(log, delimiter=',', ndmin=2)
     if data.size == 0 or not (data[:, 2] >= 0).any():
         return {'error': 'no IMU frame reached a SERVO_CMD'}
-    matched = data[data[:, 2] >= 0]
-    arrival, sent = matched[:, 1], matched[:, 2]
-    # lost: frames that arrived at the bridge within the matched window and never got a SERVO_CMD
-    lost = data[(data[:, 2] < 0) & (data[:, 1] >= arrival.min()) & (data[:, 1] <= arrival.max())]
-    lat_ms = (sent - arrival) / 1e6
-    sent_stamps = np.sort(np.r_[matched[:, 0], lost[:, 0]])
+    flight = _window_figures(data, imu_rate, armed_only=True)
+    whole = _window_figures(data, imu_rate, armed_only=False)
+    if 'error' in flight:
+        return flight
+    whole.pop('arrivals', None)
+    cpu = sampler.per_frame_ms(flight.pop('arrivals'))
+    return {**flight, 'whole': whole, 'cpu': cpu, 'realtime': _realtime_in_force(bag) if realtime else False}
+
+
+def _window_figures(data: np.ndarray, imu_rate: int, armed_only: bool) -> dict:
+    """Latency and loss of the frames in one window of the bridge's latency log (rows
+    ``imu_stamp_ns,arrival_ns,sent_ns,armed``; ``sent_ns`` -1: overtaken, never commanded).
+
+    ``armed_only``: the flight, from the first to the last frame whose SERVO_CMD was armed;
+    else the whole run, from the first to the last commanded frame (the disarmed start-up of the
+    graph and its disarmed end included: discovery, the identity gates learning the publishers,
+    the controller's failsafe until fresh estimates, the arming itself)."""
+    commanded = data[:, 2] >= 0
+    if armed_only and data.shape[1] > 3:
+        commanded &= data[:, 3] > 0
+    if not commanded.any():
+        return {'error': 'no IMU frame reached an armed SERVO_CMD' if armed_only
+                else 'no IMU frame reached a SERVO_CMD'}
+    t0, t1 = data[commanded, 1].min(), data[commanded, 1].max()
+    inside = data[(data[:, 1] >= t0) & (data[:, 1] <= t1)]
+    matched = inside[inside[:, 2] >= 0]
+    # lost: frames that arrived at the bridge within the window and never got a SERVO_CMD
+    lost = inside[inside[:, 2] < 0]
+    lat_ms = (matched[:, 2] - matched[:, 1]) / 1e6
+    sent_stamps = np.sort(inside[:, 0])
     return {
         'n': len(matched),
+        'seconds': float((t1 - t0) / 1e9),
         'p50': float(np.percentile(lat_ms, 50)),
         'p99': float(np.percentile(lat_ms, 99)),
         'max': float(lat_ms.max()),
-        'loss': len(lost) / (len(lost) + len(matched)),
+        'loss': len(lost) / len(inside),
+        'lost': len(lost),
         # frames the board never sent: the simulated board's clock held while it was not scheduled
         'gaps': int(np.clip(np.round(np.diff(sent_stamps) * imu_rate / 1e9) - 1, 0, None).sum()),
-        'cpu': sampler.per_frame_ms(np.r_[arrival, lost[:, 1]]),
-        'realtime': _realtime_in_force(bag) if realtime else False,
+        'arrivals': inside[:, 1],
     }
 
 
@@ -250,9 +284,15 @@ def rows_json(results, floors) -> list[dict]:
         if 'error' in r:
             row.update(p50_ms=None, p99_ms=None, max_ms=None, loss_pct=None, error=r['error'])
         else:
+            w = r['whole']
             row.update(p50_ms=r['p50'], p99_ms=r['p99'], max_ms=r['max'], loss_pct=100 * r['loss'],
-                       frames=r['n'], not_sent=r['gaps'], realtime_in_force=r['realtime'],
-                       cpu_ms_per_frame={k: _cpu_split(k, v) for k, v in r['cpu'].items()})
+                       frames=r['n'], lost=r['lost'], not_sent=r['gaps'], armed_seconds=r['seconds'],
+                       realtime_in_force=r['realtime'],
+                       cpu_ms_per_frame={k: _cpu_split(k, v) for k, v in r['cpu'].items()},
+                       whole_run=({'error': w['error']} if 'error' in w else
+                                  {'p50_ms': w['p50'], 'p99_ms': w['p99'], 'max_ms': w['max'],
+                                   'loss_pct': 100 * w['loss'], 'frames': w['n'], 'lost': w['lost'],
+                                   'seconds': w['seconds']}))
         rows.append(row)
     return rows
 
@@ -292,19 +332,20 @@ def main(argv: list[str]) -> int:
         if 'p99' in f:
             floor_p99[realtime] = max(floor_p99.get(realtime, 0.0), f['p99'])
 
-    table = Table(title=f'IMU arrival -> SERVO_CMD sent, at board_bridge (load average {load[0]:.2f} '
-                        f'{load[1]:.2f} {load[2]:.2f} at the start)')
+    table = Table(title=f'IMU arrival -> SERVO_CMD sent, at board_bridge, in the armed flight (load '
+                        f'average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} at the start); last column: the '
+                        'whole run, disarmed start-up and end included')
     for col in ('process model', 'IMU rate', 'CPG mode', 'scheduling', 'frames', 'p50 ms', 'p99 ms',
-                'max ms', 'loss', 'not sent', 'p99 / floor', 'target'):
+                'max ms', 'loss', 'not sent', 'p99 / floor', 'target', 'whole run p99 / loss'):
         table.add_column(col)
     for realtime, f in floors:
         sched = f'SCHED_FIFO {FLOOR_PRIORITY}' if realtime else 'normal'
         if 'error' in f:
-            table.add_row('floor', '1 ms sleep', '-', sched, '-', '-', '-', '-', '-', '-', '-', f['error'])
+            table.add_row('floor', '1 ms sleep', '-', sched, *['-'] * 7, f['error'], '-')
         else:
             table.add_row('floor', '1 ms sleep', '-', sched, str(f['n']), f'{f["p50"]:.2f}',
                           f'{f["p99"]:.2f}', f'{f["max"]:.2f}', '-', '-', '1',
-                          'wake-up lateness of a bare Python loop')
+                          'wake-up lateness of a bare Python loop', '-')
     for model, rate, mode, realtime, r in results:
         sched = 'realtime' if realtime else 'normal'
         if realtime and r.get('realtime') is False:
@@ -317,13 +358,15 @@ def main(argv: list[str]) -> int:
                 ok = r['p99'] <= p99_max and 100 * r['loss'] <= loss_max
                 target += ': met' if ok else ': missed'
         if 'error' in r:
-            table.add_row(model, f'{rate} Hz', mode, sched, '-', '-', '-', '-', '-', '-', '-', r['error'])
+            table.add_row(model, f'{rate} Hz', mode, sched, *['-'] * 7, r['error'], '-')
             continue
         floor = floor_p99.get(realtime)
         ratio = f'{r["p99"] / floor:.1f}' if floor else '-'
+        w = r['whole']
+        whole = w['error'] if 'error' in w else f'{w["p99"]:.2f} ms / {100 * w["loss"]:.2f} %'
         table.add_row(model, f'{rate} Hz', mode, sched, str(r['n']), f'{r["p50"]:.2f}', f'{r["p99"]:.2f}',
-                      f'{r["max"]:.2f}', f'{100 * r["loss"]:.2f} %', str(r['gaps']), ratio, target)
-    console = Console(width=170)
+                      f'{r["max"]:.2f}', f'{100 * r["loss"]:.2f} %', str(r['gaps']), ratio, target, whole)
+    console = Console(width=200)
     console.print(table)
 
     cpu = Table(title='CPU per IMU frame [ms] in the armed window: executor thread (callbacks with '
