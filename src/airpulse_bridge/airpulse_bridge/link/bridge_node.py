@@ -60,7 +60,7 @@ that command, not up to ``heartbeat_period`` later.
 
 Latency instrumentation: the monotonic arrival time of each IMU frame is kept
 under the stamp published for it; a ServoCommand whose ``source_stamp`` equals
-such a stamp records ``imu_stamp_ns,arrival_ns,sent_ns`` (the first command
+such a stamp records ``imu_stamp_ns,arrival_ns,sent_ns,armed`` (the first command
 per IMU sample), appended as CSV to ``latency_log`` when set. IMU frames that
 arrived before the matched one and never got a command of their own are lost
 (overtaken): counted in ``latency.superseded`` and logged with ``sent_ns`` = -1.
@@ -146,7 +146,7 @@ PARAMS = [
           read_only=True),
     Param('servo_right.max_us', 2500.0, 'right servo: longest pulse forwarded [us]', low=400.0, high=2600.0,
           read_only=True),
-    Param('latency_log', '', 'CSV path appended with imu_stamp_ns,arrival_ns,sent_ns (empty: off)',
+    Param('latency_log', '', 'CSV path appended with imu_stamp_ns,arrival_ns,sent_ns,armed (empty: off)',
           read_only=True),
 ]
 
