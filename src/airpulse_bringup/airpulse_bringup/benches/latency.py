@@ -59,6 +59,45 @@ FLOOR_PRIORITY = 48   # the bridge reader's default: the floor of the highest th
 NODE_COLUMNS = ('sim_board', 'board_bridge', 'estimator', 'attitude_controller', 'star_cpg')
 
 
+def process_cpu_ns(pid: int) -> tuple[int, int]:
+    """(every thread, the main thread) CPU time [ns] of process ``pid`` from
+    ``/proc/PID/task/*/schedstat``; zeros for a process that is gone."""
+    total = main = 0
+    try:
+        for tid in os.listdir(f'/proc/{pid}/task'):
+            try:
+                with open(f'/proc/{pid}/task/{tid}/schedstat') as f:
+                    ns = int(f.read().split()[0])
+            except (OSError, ValueError, IndexError):
+                continue
+            total += ns
+            if tid == str(pid):
+                main = ns
+    except OSError:
+        pass
+    return total, main
+
+
+def node_processes(marker: str, names: tuple[str, ...] = NODE_COLUMNS) -> dict[str, int]:
+    """{node name: pid} of the node processes (``names``) with ``marker`` on their command line."""
+    found = {}
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f'/proc/{entry}/cmdline', 'rb') as f:
+                argv = f.read().decode(errors='replace').split('\0')
+        except OSError:
+            continue
+        if not any(marker in a for a in argv):
+            continue
+        executables = [Path(a).name for a in argv[:3]]
+        for name in names:
+            if name in executables:
+                found[name] = int(entry)
+    return found
+
+
 class CpuSampler:
     """CPU time [ns] of the run's node processes (or of this process), sampled every ``period``:
     ``/proc/PID/task/*/schedstat`` summed over every thread, and of the main thread alone (in a
@@ -80,40 +119,8 @@ class CpuSampler:
         self._stop.set()
         self._thread.join(timeout=5)
 
-    @staticmethod
-    def _cpu_ns(pid: int) -> tuple[int, int]:
-        total = main = 0
-        try:
-            for tid in os.listdir(f'/proc/{pid}/task'):
-                try:
-                    with open(f'/proc/{pid}/task/{tid}/schedstat') as f:
-                        ns = int(f.read().split()[0])
-                except (OSError, ValueError, IndexError):
-                    continue
-                total += ns
-                if tid == str(pid):
-                    main = ns
-        except OSError:
-            pass
-        return total, main
-
     def _processes(self) -> dict[str, int]:
-        found = {}
-        for entry in os.listdir('/proc'):
-            if not entry.isdigit():
-                continue
-            try:
-                with open(f'/proc/{entry}/cmdline', 'rb') as f:
-                    argv = f.read().decode(errors='replace').split('\0')
-            except OSError:
-                continue
-            if not any(self.marker in a for a in argv):
-                continue
-            names = [Path(a).name for a in argv[:3]]
-            for name in NODE_COLUMNS:
-                if name in names:
-                    found[name] = int(entry)
-        return found
+        return node_processes(self.marker)
 
     def _run(self) -> None:
         pids: dict[str, int] = {}
@@ -123,7 +130,7 @@ class CpuSampler:
                                                           if k == 'sim_board'}
             elif len(pids) < len(NODE_COLUMNS):
                 pids = self._processes()
-            self.samples.append((time.monotonic_ns(), {k: self._cpu_ns(v) for k, v in pids.items()}))
+            self.samples.append((time.monotonic_ns(), {k: process_cpu_ns(v) for k, v in pids.items()}))
             self._stop.wait(self.period)
 
     def per_frame_ms(self, arrivals: np.ndarray, settle_ns: int = 1_000_000_000) -> dict[str, list[float]]:

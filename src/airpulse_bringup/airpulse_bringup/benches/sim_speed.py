@@ -8,8 +8,12 @@ simulated board's firmware and plant (:class:`~airpulse_bridge.sim.firmware.SimF
 stepped in lockstep by an in-process host that answers every IMU sample at
 once, measured in the same run: the ceiling the graph's message passing is
 compared to. Targets (issue 15, a 2-core machine): a 20 s flight in <= 8 s of
-wall time per process (>= 2.5x), <= 5 s composed (>= 4x). The machine's load
-average is printed with the table: the benchmark shares the CPU with it.
+wall time per process (>= 2.5x), <= 5 s composed (>= 4x). The flights are the
+default ``airpulse sim`` (recorder and live view on). A second table gives
+the CPU time [ms] per IMU frame of every process over the armed flight (all
+its threads, ``/proc/PID/task/*/schedstat``): where the lockstep frame's time
+goes. The machine's load average is printed with the table: the benchmark
+shares the CPU with it.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import time
 from pathlib import Path
 
 TARGETS = {'per-process': 2.5, 'composed': 4.0}
+IMU_RATE_HZ = 100.0      # config/sim.yaml: one lockstep frame per IMU period
 
 
 def plant_alone(duration: float) -> tuple[float, float]:
@@ -49,19 +54,45 @@ def plant_alone(duration: float) -> tuple[float, float]:
     return wall, fw.physics_time / wall
 
 
-def fly(duration: float, composed: bool, domain_id: int, workdir: Path) -> tuple[float, float, str]:
-    """(wall s of the flight, achieved speed, whole-run wall s) of one ``airpulse sim --speed max``."""
+def fly(duration: float, composed: bool, domain_id: int, workdir: Path) -> dict:
+    """One ``airpulse sim --speed max`` (recording, live view on: the default flight): its flight wall
+    time [s], achieved speed, whole-run wall time [s] and the CPU [ms] per IMU frame of each process
+    over the armed flight (``cpu``: {process: ms}; ``airpulse`` is the director, composed the host)."""
+    from airpulse_bringup.benches.latency import node_processes, process_cpu_ns
+    from airpulse_bringup.flight.graph import NODES
+
     exe = str(Path(sys.executable).parent / 'airpulse')
     bag = workdir / ('composed' if composed else 'process')
     cmd = [exe, 'sim', '--speed', 'max', '--duration', str(duration), '--no-report', '--bag', str(bag),
            '--domain-id', str(domain_id)] + (['--composed'] if composed else [])
     t0 = time.monotonic()
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300 + 10 * duration, cwd=workdir)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=workdir)
+    lines: list[str] = []
+    snapshots: list[dict[str, int]] = []
+    pids: dict[str, int] = {}
+    try:
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith(('armed (', 'disarmed after')):
+                if not pids:
+                    pids = node_processes(f'{bag}.logs', tuple(NODES)) | {'airpulse': proc.pid}
+                snapshots.append({k: process_cpu_ns(v)[0] for k, v in pids.items()})
+        proc.wait(timeout=300 + 10 * duration)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
     total = time.monotonic() - t0
-    m = re.search(r'achieved speed ([0-9.]+)x real time \(([0-9.]+) s of sim time in ([0-9.]+) s', out.stdout)
-    if out.returncode != 0 or not m:
-        raise RuntimeError(f'airpulse sim exited {out.returncode}:\n{(out.stdout + out.stderr)[-2000:]}')
-    return float(m.group(3)), float(m.group(1)), total
+    out = ''.join(lines)
+    m = re.search(r'achieved speed ([0-9.]+)x real time \(([0-9.]+) s of sim time in ([0-9.]+) s', out)
+    if proc.returncode != 0 or not m:
+        raise RuntimeError(f'airpulse sim exited {proc.returncode}:\n{out[-2000:]}')
+    frames = float(m.group(2)) * IMU_RATE_HZ
+    cpu = {}
+    if len(snapshots) == 2:
+        a, b = snapshots
+        cpu = {k: (b[k] - a[k]) / 1e6 / frames for k in b if b[k] >= a[k] > 0}
+    return {'wall': float(m.group(3)), 'speed': float(m.group(1)), 'total': total, 'cpu': cpu}
 
 
 def main(argv: list[str]) -> int:
@@ -77,18 +108,29 @@ def main(argv: list[str]) -> int:
     rows = []
     wall, speed = plant_alone(args.duration)
     rows.append(('plant alone (firmware + plant, lockstep)', wall, speed, None, None))
+    cpu: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory(prefix='airpulse-sim-speed-') as tmp:
         for name, composed in (('per-process', False), ('composed', True)):
-            wall, speed, total = fly(args.duration, composed, domain, Path(tmp))
-            rows.append((f'airpulse sim --speed max, {name}', wall, speed, total, TARGETS[name]))
-    print(f'{args.duration:g} s of sim time per run; load average {load0:.2f} at the start, '
-          f'{os.getloadavg()[0]:.2f} at the end, {os.cpu_count()} CPUs')
+            run = fly(args.duration, composed, domain, Path(tmp))
+            rows.append((f'airpulse sim --speed max, {name}', run['wall'], run['speed'], run['total'],
+                         TARGETS[name]))
+            cpu[name] = run['cpu']
+    print(f'{args.duration:g} s of sim time per run (recorder and live view on); load average {load0:.2f} '
+          f'at the start, {os.getloadavg()[0]:.2f} at the end, {os.cpu_count()} CPUs')
     print(f'{"run":<44} {"flight wall [s]":>15} {"speed [x]":>10} {"whole run [s]":>14} {"target":>14}')
     status = 0
     for name, wall, speed, total, target in rows:
         tgt = '' if target is None else f'>= {target:g}x ({args.duration / target:.0f} s)'
         whole = '' if total is None else f'{total:.1f}'
         print(f'{name:<44} {wall:>15.2f} {speed:>10.2f} {whole:>14} {tgt:>14}')
+    plant_ms = rows[0][1] * 1e3 / (args.duration * IMU_RATE_HZ)
+    print(f'\nCPU per IMU frame over the armed flight [ms] (plant alone: {plant_ms:.3f})')
+    names = list(dict.fromkeys(k for c in cpu.values() for k in c))
+    print(f'{"process":<44} ' + ' '.join(f'{m:>14}' for m in cpu))
+    for k in names + ['total']:
+        label = {'airpulse': 'airpulse (director; composed: the host)'}.get(k, k)
+        cells = [c.get(k) if k != 'total' else (sum(c.values()) if c else None) for c in cpu.values()]
+        print(f'{label:<44} ' + ' '.join(f'{"" if v is None else f"{v:.3f}":>14}' for v in cells))
     return status
 
 
