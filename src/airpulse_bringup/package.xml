@@ -11,6 +11,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>airpulse_msgs</exec_depend>
   <exec_depend>airpulse_bridge</exec_depend>
   <exec_depend>airpulse_estimator</exec_depend>

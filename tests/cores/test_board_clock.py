@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from airpulse_bridge.link.board_clock import BoardClock
+from airpulse_bridge.link.board_clock import BoardClock, SimClockGate
 
 WRAP = 1 << 32
 
@@ -149,3 +149,28 @@ def test_sim_board_clock_is_the_identity_unwrapped_and_monotonic_per_stream():
     assert clock.stamp(7, stream=0) == 7000
     assert clock.stamp(5, stream=1) == 5000           # an older sample of another stream: as stamped
     assert clock.stamp(5, stream=1) == 5001           # a repeated stamp never goes backwards
+
+
+def test_sim_clock_gate_holds_a_sample_until_the_clock_covers_it():
+    """SimClockGate: a sample stamped ahead of the clock waits for the clock update that covers it;
+    one the clock covers (within the microsecond tolerance) passes at once; a clock that never
+    comes lets it through after the timeout, counted."""
+    import threading
+
+    clock = {'ns': 1_000_000_000}
+    gate = SimClockGate(lambda: clock['ns'], timeout_s=5.0)
+    assert gate.wait(1_000_000_500) and gate.waits == 0          # within the tolerance of 1 us
+    passed = threading.Event()
+    waiter = threading.Thread(target=lambda: gate.wait(1_010_000_000) and passed.set())
+    waiter.start()
+    assert not passed.wait(0.2)                                   # still held: the clock is behind
+    clock['ns'] = 1_005_000_000
+    gate.notify()
+    assert not passed.wait(0.2)                                   # not yet covered
+    clock['ns'] = 1_010_000_000
+    gate.notify()
+    assert passed.wait(5.0)
+    waiter.join(5.0)
+    assert (gate.waits, gate.timeouts) == (1, 0)
+    short = SimClockGate(lambda: 0, timeout_s=0.05)
+    assert not short.wait(10_000_000) and (short.waits, short.timeouts) == (1, 1)

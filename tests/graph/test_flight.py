@@ -517,3 +517,31 @@ def test_seeded_flight_is_deterministic_at_any_speed(tmp_path):
 def test_seeded_flight_is_the_same_in_the_composed_model(tmp_path):
     _assert_same(_fly_seeded(tmp_path, 'process', ['--speed', 'max']),
                  _fly_seeded(tmp_path, 'composed', ['--speed', 'max', '--composed']), 'composed')
+
+
+def _identified_poles(tmp_path: Path, bag: Path) -> list[complex]:
+    from airpulse_bringup.analysis import identify
+
+    out = tmp_path / f'{bag.name}-identify.json'
+    assert identify.main([str(bag), '--json', str(out)]) == 0
+    poles = json.loads(out.read_text())['chosen']['poles']
+    return sorted((complex(*p) if isinstance(p, list) else complex(p) for p in poles),
+                  key=lambda p: (p.real, p.imag))
+
+
+@pytest.mark.slow
+def test_identify_gives_the_same_model_at_speed_1_and_max(tmp_path):
+    """A default 20 s flight (the Fig. 5F pitch steps) at --speed 1 and at --speed max: `airpulse
+    identify` on the two bags finds the same model, every pole within 2 % (on sim time the bag's
+    time base is the physics, whatever the wall clock did)."""
+    poles = {}
+    for speed in ('1', 'max'):
+        bag = tmp_path / f'speed-{speed}'
+        run = Run(['sim', '--duration', '20', '--bag', str(bag), '--no-report', '--no-live',
+                   '--speed', speed], tmp_path)
+        assert run.wait(240) == 0, run.output[-4000:]
+        poles[speed] = _identified_poles(tmp_path, bag)
+    print('poles at --speed 1:', poles['1'], '\npoles at --speed max:', poles['max'])
+    assert len(poles['1']) == len(poles['max']) >= 2
+    for a, b in zip(poles['1'], poles['max'], strict=True):
+        assert abs(a - b) <= 0.02 * abs(a), (poles['1'], poles['max'])

@@ -28,7 +28,10 @@ Nothing here imports ROS: feed integers, get integers.
 
 from __future__ import annotations
 
+import threading
+import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 
@@ -256,3 +259,51 @@ class SimBoardClock:
             out = prev + 1                      # never backwards within a stream
         self._last_out[stream] = out
         return out
+
+
+class SimClockGate:
+    """No sample ahead of the node's clock: wait until ``now_ns()`` covers a sample's stamp.
+
+    Under ``use_sim_time`` the node clock comes from ``/clock``, which the
+    simulated board publishes before the frames of that time (docs/simulation.md,
+    "Time"), but over another path: a sample read from the link may be ready
+    before the node has taken the ``/clock`` that covers it. In the composed model
+    the downstream nodes then see it ahead of their clocks too (their clocks are
+    set by the same callback, ``ComposedGraph.share_sim_clock``), and the
+    estimator rejects a sample stamped too far ahead of its clock (its
+    ``max_stamp_lead``). :meth:`wait` holds the sample until the clock covers its
+    stamp (within ``tolerance_ns``: the board's microsecond stamps against the
+    nanosecond ``/clock``), at most ``timeout_s`` of wall time (a ``/clock`` lost:
+    best-effort QoS; counted in ``timeouts``). :meth:`notify` is called after each
+    clock update (a post-jump callback of the node's clock). ROS-free: the clock
+    is a callable.
+    """
+
+    def __init__(self, now_ns: Callable[[], int], timeout_s: float = 0.05, tolerance_ns: int = 1000):
+        self._now_ns = now_ns
+        self.timeout_s = timeout_s
+        self.tolerance_ns = tolerance_ns
+        self._cond = threading.Condition()
+        self.waits = 0        # samples that had to wait for their /clock
+        self.timeouts = 0     # ... and were let through after timeout_s without it
+
+    def notify(self) -> None:
+        """The clock moved: wake a waiting :meth:`wait`."""
+        with self._cond:
+            self._cond.notify_all()
+
+    def wait(self, stamp_ns: int) -> bool:
+        """Return once the clock covers ``stamp_ns`` (True) or after ``timeout_s`` (False)."""
+        due = stamp_ns - self.tolerance_ns
+        if self._now_ns() >= due:
+            return True
+        self.waits += 1
+        deadline = time.monotonic() + self.timeout_s
+        with self._cond:
+            while self._now_ns() < due:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    self.timeouts += 1
+                    return False
+                self._cond.wait(remaining)
+        return True

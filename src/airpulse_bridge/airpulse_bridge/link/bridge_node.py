@@ -73,11 +73,13 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import JumpThreshold
+from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField
 
 from airpulse_bridge.link import protocol as proto
-from airpulse_bridge.link.board_clock import BoardClock, SimBoardClock
+from airpulse_bridge.link.board_clock import BoardClock, SimBoardClock, SimClockGate
 from airpulse_bridge.link.board_text import TextThrottle, sanitize
 from airpulse_bridge.link.latency import LatencyTracker
 from airpulse_bridge.link.servo_limits import ServoLimits
@@ -176,6 +178,7 @@ class BoardBridge(Node):
         self.supervisor = LinkSupervisor(self.p['connection_timeout'], self.p['imu_timeout'], self._now_ns())
         self._text = TextThrottle(self.p['text_rate'], self.p['text_burst'])
         self.clock_map = SimBoardClock() if self._sim_time else BoardClock()
+        self.clock_gate: SimClockGate | None = None     # gate_samples_on_clock()
         self._imu_msg: Imu | None = None
         self._imu_msg_params: tuple = ()
         self.invalid_logged = 0
@@ -212,6 +215,19 @@ class BoardBridge(Node):
         self.get_logger().info(f'board link {self.p["port"]}: waiting for the board '
                                f'(heartbeat {self.p["heartbeat_period"]} s, '
                                f'timeout {self.p["connection_timeout"]} s)')
+
+    def gate_samples_on_clock(self) -> None:
+        """Under sim time, publish no IMU sample before this node's clock covers its stamp
+        (:class:`~airpulse_bridge.link.board_clock.SimClockGate`). For the composed model, where the
+        downstream nodes' clocks are this one's (docs/simulation.md, "Determinism"); a node of its
+        own needs no gate: its ``/clock`` reaches every other process before the sample does."""
+        if not self._sim_time or self.clock_gate is not None:
+            return
+        gate = SimClockGate(lambda: self.get_clock().now().nanoseconds)
+        self._clock_jump = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=None, on_clock_change=False),
+            post_callback=lambda _jump: gate.notify())
+        self.clock_gate = gate
 
     def _now_ns(self) -> int:
         """The clock of this node's timeouts: sim time under use_sim_time, else monotonic."""
@@ -320,6 +336,8 @@ class BoardBridge(Node):
 
     def _publish_imu(self, m: proto.Imu, arrival: int, arrival_mono: int) -> None:
         stamp = self.clock_map.stamp(m.timestamp_us, arrival, proto.Imu.MSG_ID)
+        if self.clock_gate is not None:
+            self.clock_gate.wait(stamp)
         msg = self._imu_template()
         t = msg.header.stamp
         t.sec, t.nanosec = divmod(stamp, 1_000_000_000)
@@ -532,6 +550,9 @@ class BoardBridge(Node):
             'clock_drift_ppm': f'{self.clock_map.drift * 1e6:.2f}', 'clock_resets': self.clock_map.resets,
             'latency_samples': n, 'latency_p50_ms': f'{p50 * 1e3:.3f}', 'latency_p99_ms': f'{p99 * 1e3:.3f}',
         }
+        if self.clock_gate is not None:
+            values['clock_waits'] = self.clock_gate.waits
+            values['clock_wait_timeouts'] = self.clock_gate.timeouts
         s.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()

@@ -240,6 +240,7 @@ class Flight:
         clock = self.director.now if self.simulated else time.monotonic
         start, wall_start = clock(), time.monotonic()
         seen_armed = False
+        next_look = 0.0
         try:
             while (t := clock() - start) < self.args.duration:
                 self._check_alive()
@@ -247,12 +248,16 @@ class Flight:
                     self.director.set_armed(False, timeout=1.0)
                     raise FlightError('board link lost (no heartbeat); controller disarmed, flight stopped',
                                       EXIT_LINK_LOST)
-                progress.update(t, self.director)
-                st = self.director.status
-                if st is not None and st.armed:
-                    seen_armed = True
-                elif st is not None and seen_armed:
-                    self._disarmed_elsewhere()
+                # the controller's status and the progress line 10 times a (wall) second; the sim
+                # clock, faster than real time, more often so the flight ends close to its duration
+                if time.monotonic() >= next_look:
+                    next_look = time.monotonic() + 0.1
+                    progress.update(t, self.director)
+                    st = self.director.status
+                    if st is not None and st.armed:
+                        seen_armed = True
+                    elif st is not None and seen_armed:
+                        self._disarmed_elsewhere()
                 time.sleep(0.1 if not self.simulated else 0.02)
         finally:
             progress.close()
@@ -268,7 +273,10 @@ class Flight:
         """Unpause ``sim_board`` once the control loop is complete; its ``pause_at_s`` (-1: none)."""
         rec = 0 if self.args.no_record else 1
         needed = {'imu/data_raw': 1 + rec, 'attitude': 1 + rec, 'control/modulation': 1 + rec,
-                  'servo/command': 1 + rec, 'cpg/state': 1 + rec, '/clock': 5}
+                  'servo/command': 1 + rec, 'cpg/state': 1 + rec,
+                  # the flight nodes' clocks: one subscription each, or one for them all when composed
+                  # (ComposedGraph.share_sim_clock), and the recorder's
+                  '/clock': 1 + rec if self.args.composed else 4 + rec}
         if not _wait(lambda: not self.director.subscriber_shortfall(needed) or bool(self._dead()), 30):
             raise FlightError('the control loop did not form within 30 s; missing subscriptions: '
                               + ', '.join(self.director.subscriber_shortfall(needed)), 1)

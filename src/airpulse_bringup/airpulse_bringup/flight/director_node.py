@@ -28,6 +28,7 @@ def director_class():
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_srvs.srv import SetBool, Trigger
 
+    from airpulse_bringup.sampled_clock import SampledSimClock
     from airpulse_msgs.msg import ControllerStatus, LinkStatus, Modulation, PowerStatus
     from airpulse_ros import STATE_QOS
 
@@ -84,10 +85,13 @@ def director_class():
             self.arm_client = self.create_client(SetBool, ARM_SERVICE)
             self.unpause_client = self.create_client(Trigger, UNPAUSE_SERVICE)
             self.board_params_client = self.create_client(GetParameters, '/sim_board/get_parameters')
+            # the sim clock read from the newest /clock when the flight looks at it, not set by a
+            # callback per /clock (one per IMU period)
+            self.sim_clock = SampledSimClock(self)
 
         def now(self) -> float:
-            """This node's clock [s]: the sim time under use_sim_time."""
-            return self.get_clock().now().nanoseconds * 1e-9
+            """This node's clock [s]: the sim time under use_sim_time (the newest /clock)."""
+            return self.sim_clock.now_ns() * 1e-9
 
         def _call(self, client, request, timeout: float):
             if not client.wait_for_service(timeout_sec=timeout):
@@ -130,6 +134,7 @@ def director_class():
 
         def destroy_node(self):
             self.probe.destroy_node()
+            self.sim_clock.destroy()
             return super().destroy_node()
 
         def _on_link(self, msg, gid=None):

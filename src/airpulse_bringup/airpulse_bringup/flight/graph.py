@@ -317,11 +317,38 @@ class ComposedGraph:
     def add_node(self, node) -> None:
         self.executor.add_node(node)
 
+    def share_sim_clock(self) -> int:
+        """Under ``use_sim_time``, one ``/clock`` subscription for the flight nodes of this process.
+
+        Each node's rclpy ``TimeSource`` would subscribe to ``/clock`` on its own: one callback per
+        node per IMU period on the one flight executor thread, and the nodes' clocks set one after
+        the other, with callbacks between. Here the first flight node's ``TimeSource`` sets every
+        flight node's clock in one callback (the others drop their subscription), so every callback
+        of the flight executor sees one time for all nodes (docs/simulation.md, "Time"). The
+        recorder and the live view read theirs from ``/clock`` when they need it
+        (:mod:`airpulse_bringup.sampled_clock`). Returns the number of clocks shared."""
+        flight = [n for exe, n in self.nodes.items()
+                  if exe not in RAW_SUBSCRIBERS and n.get_parameter('use_sim_time').value]
+        if len(flight) < 2:
+            return 0
+        # rclpy's Node has no public handle on its TimeSource (detach_node() drops its subscription)
+        owner = flight[0]._time_source
+        for node in flight[1:]:
+            node._time_source.detach_node()
+            owner.attach_clock(node.get_clock())
+        # the bridge's samples reach the other nodes in this process directly, not behind the /clock
+        # that covers them as between processes: it holds each until its (their) clock covers it
+        gate = getattr(self.nodes.get('board_bridge'), 'gate_samples_on_clock', None)
+        if gate is not None:
+            gate()
+        return len(flight)
+
     def spin_in_background(self) -> None:
         # rclpy 9.1.2's EventsExecutor.spin() never fires timers when it runs on a
         # thread other than the main one; a spin_once loop does, at the same latency.
         from airpulse_ros.runner import spin
 
+        self.share_sim_clock()
         self._stop = threading.Event()
         realtime = self._realtime()
 

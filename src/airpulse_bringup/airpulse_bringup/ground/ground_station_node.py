@@ -20,7 +20,8 @@ monitoring" (Methods, "Fabrication of robot components": the ESP32 supports
    the publishers (reliable only if every publisher is reliable;
    transient-local only if every publisher is), as rosbag2 does, so latched
    state such as ``board/link`` arrives late too. Time is the graph's: the
-   node clock (simulated time when ``use_sim_time``) stamps every message and
+   node clock (simulated time when ``use_sim_time``, read from the newest
+   ``/clock``: :mod:`airpulse_bringup.sampled_clock`) stamps every message and
    is broadcast to clients every ``time_period`` (the ``time`` capability);
    ServerInfo metadata carries ``ROS_DISTRO``.
 2. a one-line terminal status (``rich``) for people without Foxglove: link
@@ -51,6 +52,7 @@ from rich.console import Console
 from rich.text import Text
 
 from airpulse_bringup.ground.live_server import DEFAULT_PORT, LiveServer
+from airpulse_bringup.sampled_clock import SampledSimClock
 from airpulse_ros import run_node
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters, regex_problem
 
@@ -199,6 +201,9 @@ class GroundStationNode(Node):
         self.get_logger().info(
             f'Foxglove WebSocket server on {self.url} (Foxglove or Lichtblick: "Open connection" > '
             f'Foxglove WebSocket > {self.url}; subprotocols foxglove.websocket.v1 and foxglove.sdk.v1)')
+        # the sim clock set from the newest /clock when read (a relayed message, the steady timers
+        # below: the node-clock timers then run at most SYNC_PERIOD late), not by a callback per /clock
+        self._sim_clock = SampledSimClock(self)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._time_timer = self.create_timer(self.p['time_period'], self._broadcast_time, clock=steady)
         self._sync_timer = self.create_timer(SYNC_PERIOD, self._sync_subscriptions, clock=steady)
@@ -259,6 +264,7 @@ class GroundStationNode(Node):
         server = self._server
         if server is None:
             return
+        self._sim_clock.update()
         status = bool(self.get_parameter('status_line').value)
         for entry in self._topics.values():
             watched = entry.channel is not None and server.subscribed(entry.channel)
@@ -282,7 +288,7 @@ class GroundStationNode(Node):
         if server is None:   # closed, the executor not yet
             return
         entry.count += 1
-        entry.last_log_time = log_time = self.get_clock().now().nanoseconds
+        entry.last_log_time = log_time = self._sim_clock.now_ns()
         entry.last = data
         entry.last_time = time.monotonic()
         if entry.channel is not None and server.subscribed(entry.channel):
@@ -290,7 +296,7 @@ class GroundStationNode(Node):
 
     def _broadcast_time(self) -> None:
         # a simulated graph before its first /clock message has no time yet
-        now = self.get_clock().now().nanoseconds
+        now = self._sim_clock.now_ns()
         if now > 0 and self._server is not None:
             self._server.broadcast_time(now)
 
@@ -394,6 +400,9 @@ class GroundStationNode(Node):
         server, self._server = getattr(self, '_server', None), None
         if server is not None:
             server.close()
+        sim_clock = getattr(self, '_sim_clock', None)
+        if sim_clock is not None:
+            sim_clock.destroy()
 
 
 def ros_distro() -> str:

@@ -13,7 +13,9 @@ docs/architecture.md, "Recording". The node is a thin layer over
   mid-flight are picked up;
 - RAW subscriptions: the CDR bytes are written as they come (no decode and
   re-encode); log time = reception (system clock, or ROS time with
-  ``use_sim_time``), publish time = the publisher's source timestamp;
+  ``use_sim_time``: the newest ``/clock`` at the take,
+  :mod:`airpulse_bringup.sampled_clock`), publish time = the publisher's
+  source timestamp;
 - messages are taken in batches: after each wake-up everything pending on
   every topic is taken, then the recorder lets ``take_batch_ms`` (10 ms) of
   messages gather in the subscriptions' histories; rclpy's executor rebuilds
@@ -55,6 +57,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from airpulse_bringup.recording import msgdefs
 from airpulse_bringup.recording.writer import BagWriter
+from airpulse_bringup.sampled_clock import SampledSimClock
 from airpulse_ros import run_node
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters, regex_problem
 
@@ -141,6 +144,8 @@ class RecorderNode(Node):
         self._batch_s = float(p['take_batch_ms']) * 1e-3
         self._drain_ns = int(p['drain_s'] * 1e9)
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        # the sim clock set at each take from the newest /clock, not by a callback per /clock
+        self._sim_clock = SampledSimClock(self)
 
         path = p['bag'] or default_bag_name()
         try:
@@ -238,6 +243,7 @@ class RecorderNode(Node):
                 self._write_failed(exc)
 
         def on_message(data: bytes, info) -> None:
+            self._sim_clock.update()
             write(data, info)
             self._drain()
             if self._batch_s > 0.0 and self._stop_requested_ns is None:
@@ -325,6 +331,7 @@ class RecorderNode(Node):
         if self.stopped:
             return
         self.stopped = True
+        self._sim_clock.destroy()
         undestroyed = 0
         for sub, *_ in self._subs.values():
             try:
