@@ -228,6 +228,7 @@ class SimBoardNode(Node):
 
         self.pub_truth = self.create_publisher(SimGroundTruth, 'sim/ground_truth', SENSOR_QOS)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if p['publish_clock'] else None
+        self._clock_msg = Clock()
         if self.pub_clock is not None:
             self.create_service(Trigger, 'sim/unpause', self._on_unpause)
         self.add_post_set_parameters_callback(self._on_params)
@@ -406,7 +407,9 @@ class SimBoardNode(Node):
                         wall0, sim0 = wall, fw.physics_time
                     self.link.send(fw.drain())
                     if fw.lockstep_hold():
-                        self.link.wait_readable(0.002)
+                        # until the host's answer (select returns at once) or 20 ms: the release
+                        # check above needs no finer grain, and each needless wake-up costs CPU
+                        self.link.wait_readable(0.02)
                         continue
                 hold_since = None
                 # one IMU period (the lockstep stops it at the credit), then /clock before the frames
@@ -426,7 +429,9 @@ class SimBoardNode(Node):
             raise
 
     def _publish_clock(self) -> None:
-        self.pub_clock.publish(Clock(clock=ns_to_stamp(int(round(self.fw.physics_time * 1e9)))))
+        msg = self._clock_msg       # one message reused (publish serialises at once; this thread only)
+        msg.clock.sec, msg.clock.nanosec = divmod(int(round(self.fw.physics_time * 1e9)), 1_000_000_000)
+        self.pub_clock.publish(msg)
 
     def _after_advance(self, next_gt: float, gt_period: float) -> float:
         """After a physics advance (either clock): the firmware's log lines, and the ground truth
