@@ -8,7 +8,14 @@ director has disarmed), so nothing else would end them: set in the forked child 
 of a node started by ``ros2 launch`` is the launch process). The signal is SIGHUP, which
 :func:`airpulse_ros.run_node` handles like Ctrl-C but without the recorder's drain (nobody is left to
 stop the flight in order): the CPG stops sending, the board's servo watchdog parks the wings, the
-recorder finalises its bag at once.
+recorder finalises its bag at once (without fsync).
+
+The kernel sends the signal once per exiting THREAD of the dead starter: the orphan passes first
+to the starter's threads still alive, so the first signals can arrive while ``os.getppid()`` still
+names the starter, tens to hundreds of milliseconds before the last. A repeated SIGHUP therefore
+never interrupts the node's finalisation, and the node ends at most :data:`DEATH_GRACE_S` after the
+first one whatever its finalisation is doing (a bag not finalised by then keeps every chunk written
+before and ``airpulse bag repair`` restores it).
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ PR_SET_PDEATHSIG = 1
 PR_GET_PDEATHSIG = 2
 DEATH_SIGNAL = signal.SIGHUP
 SUPERVISOR_ENV = 'AIRPULSE_SUPERVISOR_PID'   # the pid the node's parent must be
+DEATH_GRACE_S = 0.7   # after the parent-death signal a node has this long to close its outputs
 
 try:
     _LIBC = ctypes.CDLL(None, use_errno=True)   # loaded before any fork: the child only calls prctl

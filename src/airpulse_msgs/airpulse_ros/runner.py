@@ -9,7 +9,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-from airpulse_ros.lifetime import die_with_parent, parent_death_signal, supervisor_gone
+from airpulse_ros.lifetime import DEATH_GRACE_S, die_with_parent, parent_death_signal, supervisor_gone
 from airpulse_ros.params import ParameterRangeError
 
 EXECUTORS = ('events', 'single')
@@ -79,12 +79,20 @@ def run_node(node_factory, args=None, executor: str = 'events',
         return 1
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
+    died = threading.Event()     # SIGHUP: the starter died (or the terminal closed)
     starter = os.getppid()
 
     def on_signal(signum, frame):
-        # a second signal interrupts at once; not a repeated parent-death signal (the kernel sends
-        # one per exiting thread of the dead starter) while the outputs are being closed
-        if stop.is_set() and not (signum == signal.SIGHUP and os.getppid() != starter):
+        if signum == signal.SIGHUP:
+            # the parent-death signal comes once per exiting thread of the dead starter, the first
+            # ones while getppid() still names it (airpulse_ros.lifetime): a repeat never interrupts
+            # the closing of the outputs; the node ends DEATH_GRACE_S after the first in any case
+            if not died.is_set():
+                died.set()
+                stop.set()
+                _exit_after(DEATH_GRACE_S)
+            return
+        if stop.is_set():       # a second Ctrl-C or SIGTERM interrupts at once
             raise KeyboardInterrupt
         stop.set()
 
@@ -98,7 +106,8 @@ def run_node(node_factory, args=None, executor: str = 'events',
             node = node_factory()
         except startup_errors as exc:
             print(f'[FATAL] {exc}', file=sys.stderr, flush=True)
-            return 2
+            status = 2
+            return status
         ex = make_executor(executor)
         ex.add_node(node)
         realtime = getattr(node, 'realtime', None)   # a flight node's section (airpulse_ros.realtime)
@@ -115,15 +124,32 @@ def run_node(node_factory, args=None, executor: str = 'events',
             raise
     finally:
         if node is not None:
+            if died.is_set():
+                hurry = getattr(node, 'on_parent_death', None)   # e.g. the recorder: no fsync
+                if hurry is not None:
+                    hurry()
             close = getattr(node, 'close', None)
             if close is not None:
                 close()
-            if os.getppid() != starter:
-                # the starter died (parent-death signal): outputs closed (the recorder's bag is
-                # finalised), nobody waits for an orderly DDS goodbye; end now
-                sys.stdout.flush()
-                sys.stderr.flush()
-                os._exit(status)
+        if died.is_set() or os.getppid() != starter:
+            # the starter died (parent-death signal): outputs closed (the recorder's bag is
+            # finalised), nobody waits for an orderly DDS goodbye; end now
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(status)
+        if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def _exit_after(seconds: float) -> None:
+    """End the process ``seconds`` from now, whatever the main thread is doing then."""
+    def end():
+        print(f'[FATAL] the process that started this node is gone and closing took longer than '
+              f'{seconds:g} s: ending now (a bag may need `airpulse bag repair`)', file=sys.stderr,
+              flush=True)
+        os._exit(1)
+    timer = threading.Timer(seconds, end)
+    timer.daemon = True
+    timer.start()

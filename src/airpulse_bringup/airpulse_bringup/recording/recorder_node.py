@@ -30,7 +30,9 @@ docs/architecture.md, "Recording". The node is a thin layer over
 - the bag's chunks are closed at most ``chunk_duration_s`` apart, so a SIGKILL
   loses about a second; ``airpulse bag repair`` restores the rest;
 - on SIGINT or SIGTERM the recorder keeps taking messages until the topics are
-  quiet (``drain_s`` at most), then writes the summary and ``metadata.yaml``;
+  quiet (``drain_s`` at most), then writes the summary and ``metadata.yaml``; on
+  SIGHUP (its starter died, airpulse_ros.lifetime) it writes them at once, without
+  fsync, and ends within ``airpulse_ros.lifetime.DEATH_GRACE_S`` in any case;
 - a write that fails (a full disk, ENOSPC, or any other OSError) stops the
   recording, not the node: it is logged once, the file is closed as it is
   (every chunk written before stays, ``airpulse bag repair`` restores the
@@ -362,6 +364,11 @@ class RecorderNode(Node):
         # the logger may be shut down already: plain stderr
         print(f'[recorder] {self.bag_path}: {info["message_count"]} messages, {len(self._subs)} topics, '
               f'{info["duration"]["nanoseconds"] / 1e9:.1f} s', file=sys.stderr, flush=True)
+
+    def on_parent_death(self) -> None:
+        """The process that started this node died (airpulse_ros.lifetime): finalise without the
+        drain and without waiting for the disk (no fsync; the page cache writes the file out)."""
+        self.bag.sync = False
 
     def install_signal_handlers(self) -> None:
         """SIGINT and SIGTERM: drain and finalise; a second signal stops at once."""

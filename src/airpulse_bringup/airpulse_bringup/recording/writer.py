@@ -147,6 +147,9 @@ class BagWriter:
         self.split_duration_ns = int(split_duration_s * 1e9)
         self.custom_data = dict(custom_data or {})
         self._lock = threading.RLock()
+        # fsync each finished file: durable against a power loss; off when the process must end at
+        # once (its parent died): the page cache still writes everything out
+        self.sync = True
         self._topics: dict[str, _Topic] = {}
         self._files: list[_FileInfo] = []
         self._closed = False
@@ -177,7 +180,8 @@ class BagWriter:
         self._writer.add_metadata('rosbag2', rosbag2_metadata_record(self._metadata()))
         self._writer.finish()
         self._stream.flush()
-        os.fsync(self._stream.fileno())
+        if self.sync:
+            os.fsync(self._stream.fileno())
         self._stream.close()
         self._writer = None
         self._stream = None
