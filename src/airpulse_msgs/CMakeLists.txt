@@ -42,6 +42,8 @@ set(msg_files
   "msg/PowerStatus.msg"
   "msg/RcStatus.msg"
   "msg/SimGroundTruth.msg"
+  "msg/ArmRequest.msg"
+  "msg/ArmReply.msg"
 )
 
 rosidl_generate_interfaces(${PROJECT_NAME}

@@ -415,6 +415,38 @@ def test_disarm_from_another_node_ends_the_flight_naming_it(tmp_path):
     assert re.search(r'disarmed by .*/rogue', run.output), run.output[-3000:]
 
 
+def test_arm_from_another_node_is_refused_and_named(tmp_path):
+    """Attack: a foreign node arms the controller over its arm service mid-flight (arm(true) used to
+    be accepted from anyone on the domain: with the director's own arming it would have re-armed a
+    controller any node had disarmed). Refused, naming it; the director's flight goes on to the end."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_srvs.srv import SetBool
+
+    bag = tmp_path / 'foreign-arm'
+    run = Run(['sim', '--duration', '8', '--bag', str(bag), '--no-report'], tmp_path)
+    run.wait_for_line(FLYING, 90)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=run.domain_id)
+    try:
+        rogue = rclpy.create_node('rogue', context=context)
+        client = rogue.create_client(SetBool, 'arm')
+        assert client.wait_for_service(timeout_sec=10.0)
+        ex = SingleThreadedExecutor(context=context)
+        ex.add_node(rogue)
+        future = client.call_async(SetBool.Request(data=True))
+        ex.spin_until_future_complete(future, timeout_sec=5.0)
+        assert future.done()
+        result = future.result()
+        code = run.wait(60)
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert not result.success and 'flight_director' in result.message, result.message
+    assert code == 0, run.output[-3000:]
+    log = (tmp_path / 'foreign-arm.logs' / 'attitude_controller.log').read_text(errors='replace')
+    assert log.count('arm refused: requested by a client of the arm service') == 1, log[-2000:]
+
+
 def _await_all_dead(pids: dict[str, int], timeout: float) -> float | None:
     """Seconds until every pid has ended (polled every 10 ms), None if some outlive ``timeout``."""
     start = time.monotonic()
@@ -430,9 +462,11 @@ def _await_all_dead(pids: dict[str, int], timeout: float) -> float | None:
     return None
 
 
-# The 1 s is wall time by nature (process deaths, a bag finalised): measured 0.36-0.73 s, but one
-# run in a clean-clone CI run missed it; re-run before calling it a regression (the figure prints).
-@pytest.mark.flaky(reruns=2)
+# The 1 s is wall time by nature (process deaths, a bag finalised). It used to be missed now and then:
+# the kernel sends the parent-death signal once per exiting thread of the dead supervisor, the first
+# while getppid() still names it, so a repeat could interrupt the recorder's finalisation (its
+# KeyboardInterrupt escaped the teardown and the process hung in interpreter exit), and the bag's
+# fsync waited for a busy disk (airpulse_ros.lifetime).
 def test_supervisor_sigkill_ends_every_node_within_1s(tmp_path):
     """Fault: `airpulse sim` SIGKILLed mid-flight (no handler can run). Its nodes, each in a session
     of its own, used to fly on armed; now the parent-death signal ends them all."""
@@ -447,7 +481,11 @@ def test_supervisor_sigkill_ends_every_node_within_1s(tmp_path):
         print(f'every node ended {took} s after the supervisor SIGKILL')
         assert took is not None, 'still running: ' + ', '.join(n for n, p in pids.items() if alive(p))
         assert took <= 1.0, took
-        assert read_bag(bag)['/servo/command']             # the recorder finalised its bag
+        if not (bag / 'metadata.yaml').is_file():
+            # the recorder ran out of its grace time (it says so): the bag must repair
+            print('recorder:', (tmp_path / 'kill-supervisor.logs' / 'recorder.log').read_text()[-300:])
+            subprocess.run([AIRPULSE, 'bag', 'repair', str(bag)], check=True, timeout=60)
+        assert read_bag(bag)['/servo/command']
     finally:
         for pid in run.pids().values():
             if alive(pid):

@@ -20,7 +20,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_srvs.srv import SetBool
 
 from airpulse_controller.controller_node import AttitudeControllerNode
-from airpulse_msgs.msg import AttitudeEstimate, ControllerStatus, Modulation
+from airpulse_msgs.msg import ArmReply, ArmRequest, AttitudeEstimate, ControllerStatus, Modulation
 from airpulse_ros import COMMAND_QOS, ns_to_stamp, stamp_to_ns
 
 RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -31,7 +31,7 @@ DEG = math.pi / 180.0
 class Rig:
     """The controller and a probe publishing estimates, in one executor."""
 
-    def __init__(self, ctx, **params):
+    def __init__(self, ctx, director: bool = True, **params):
         self.ctx = ctx
         # a shared 2-core machine can pause the probe for > 50 ms: tests not about the
         # timeout use a generous one so that no spurious failsafe interferes
@@ -48,12 +48,17 @@ class Rig:
         # reader drops the oldest samples when the shared executor falls behind on a loaded machine)
         self.probe.create_subscription(Modulation, 'control/modulation', self.mods.append, RECORD_QOS)
         self.probe.create_subscription(ControllerStatus, 'control/status', self.status.append, RECORD_QOS)
-        self.arm_client = self.probe.create_client(SetBool, 'arm')
+        # the graph's flight director by name: the controller arms on no other node's request
+        self.director = ctx.create_node('flight_director' if director else 'not_the_director')
+        self.arm_pub = self.director.create_publisher(ArmRequest, 'control/arm', COMMAND_QOS)
+        self.replies: list[ArmReply] = []
+        self.director.create_subscription(ArmReply, 'control/arm_reply', self.replies.append, RECORD_QOS)
         self.sent: list[int] = []
         assert ctx.spin_until(lambda: self.pub.get_subscription_count() >= 1
                               and self.node.mod_pub.get_subscription_count() >= 1
-                              and self.node.status_pub.get_subscription_count() >= 1, 10.0), 'discovery'
-        assert self.arm_client.wait_for_service(timeout_sec=10.0)
+                              and self.node.status_pub.get_subscription_count() >= 1
+                              and self.arm_pub.get_subscription_count() >= 1
+                              and self.node.arm_reply_pub.get_subscription_count() >= 1, 10.0), 'discovery'
 
     def estimate(self, pitch_slow=0.0, yaw=0.0, age=0.0) -> int:
         m = AttitudeEstimate()
@@ -81,10 +86,12 @@ class Rig:
             self.ctx.executor.spin_once(timeout_sec=0.002)
         return bool(predicate())
 
-    def call_arm(self, data: bool):
-        future = self.arm_client.call_async(SetBool.Request(data=data))
-        assert self.ctx.spin_until(future.done, 5.0)
-        return future.result()
+    def call_arm(self, data: bool, publisher=None) -> ArmReply:
+        """An arm request on control/arm (the director's, or ``publisher``'s); the controller's reply."""
+        rid = self._request_id = getattr(self, '_request_id', 0) + 1
+        (publisher or self.arm_pub).publish(ArmRequest(arm=data, request_id=rid))
+        assert self.ctx.spin_until(lambda: any(r.request_id == rid for r in self.replies), 5.0), 'no reply'
+        return next(r for r in self.replies if r.request_id == rid)
 
     def mod_for(self, stamp_ns: int) -> Modulation | None:
         for m in self.mods:
@@ -336,6 +343,68 @@ def test_attitude_from_another_node_is_ignored_and_cannot_arm(ros_context):
     r = rig.call_arm(True)
     assert not r.success and 'no estimate' in r.message, r.message
     assert rig.node.supervisor.foreign_estimates >= 40 and rig.node.supervisor.consecutive_fresh == 0
+
+
+def test_arm_from_another_node_is_refused_and_reported(ros_context):
+    """Attack: a foreign node arms the controller, over the arm service (arm(true) used to be
+    accepted from anyone on the domain) or on control/arm. Both are refused with a message naming
+    it, reported once per sender and counted; the graph's flight director still arms."""
+    rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0)
+    assert rig.pump(lambda: rig.node.supervisor.consecutive_fresh >= 5)   # arming would be accepted
+    rogue = ros_context.create_node('rogue')
+    client = rogue.create_client(SetBool, 'arm')
+    assert client.wait_for_service(timeout_sec=10.0)
+    # the controller names the service's clients from its graph cache: wait until it knows this one
+    assert ros_context.spin_until(lambda: '/rogue' in rig.node.arm_clients(), 10.0)
+    for _ in range(2):
+        future = client.call_async(SetBool.Request(data=True))
+        assert rig.pump(future.done)
+        r = future.result()
+        assert not r.success and '/rogue' in r.message and 'flight_director' in r.message, r.message
+        assert not rig.node.armed
+    pub = rogue.create_publisher(ArmRequest, 'control/arm', COMMAND_QOS)
+    assert ros_context.spin_until(lambda: pub.get_subscription_count() >= 1, 10.0)
+    r = rig.call_arm(True, publisher=pub)
+    assert not r.success and not r.armed and '/rogue on control/arm' in r.message, r.message
+    assert not rig.node.armed and not any(st.armed for st in rig.status)
+    assert rig.node.refused_arm_requests == 3
+    assert len(rig.node._refusals_reported) == 2     # one report per sender and way, not per request
+    r = rig.call_arm(True)                           # the director
+    assert r.success and r.armed, r.message
+    assert rig.pump(lambda: any(st.armed for st in rig.status))
+
+
+def test_airpulse_arm_arms_as_the_flight_director(ros_context):
+    """`airpulse arm` (a person arming a `ros2 launch` graph by hand) is the director for one request;
+    `airpulse arm --off` disarms."""
+    import sys
+    from pathlib import Path
+
+    from tests.conftest import graph_env
+
+    airpulse = str(Path(sys.executable).parent / 'airpulse')
+    rig = Rig(ros_context, director=False, reference='fixed', pitch_setpoint_deg=-20.0)
+    for args, armed in ((['arm'], True), (['arm', '--off'], False)):
+        cmd = [airpulse, *args, '--domain-id', str(ros_context.domain_id), '--timeout', '20']
+        proc = subprocess.Popen(cmd,
+                                env=graph_env(ros_context.domain_id), stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+        assert rig.pump(lambda p=proc: p.poll() is not None, timeout=40.0)
+        out = proc.stdout.read()
+        assert proc.returncode == 0, out
+        assert ('airpulse arm: armed' in out) == armed, out
+        assert rig.node.armed == armed
+
+
+def test_disarm_on_control_arm_from_another_node_is_accepted_and_names_it(ros_context):
+    rig = Rig(ros_context, reference='fixed', pitch_setpoint_deg=-20.0, auto_arm=True)
+    assert rig.pump(lambda: any(s.armed for s in rig.status))
+    rogue = ros_context.create_node('rogue')
+    pub = rogue.create_publisher(ArmRequest, 'control/arm', COMMAND_QOS)
+    assert ros_context.spin_until(lambda: pub.get_subscription_count() >= 1, 10.0)
+    r = rig.call_arm(False, publisher=pub)
+    assert r.success and not r.armed and '/rogue' in r.message, r.message
+    assert not rig.node.armed
 
 
 def test_disarm_from_another_node_is_accepted_and_names_it(ros_context):

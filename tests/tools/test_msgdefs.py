@@ -12,8 +12,8 @@ from rosbags.typesys import get_types_from_msg
 from airpulse_bringup.recording import msgdefs
 
 AIRPULSE_TYPES = [
-    'AttitudeEstimate', 'AttitudeSetpoint', 'ControllerStatus', 'CpgState', 'LinkStatus', 'Modulation',
-    'PowerStatus', 'RcStatus', 'ServoCommand', 'SimGroundTruth',
+    'ArmReply', 'ArmRequest', 'AttitudeEstimate', 'AttitudeSetpoint', 'ControllerStatus', 'CpgState',
+    'LinkStatus', 'Modulation', 'PowerStatus', 'RcStatus', 'ServoCommand', 'SimGroundTruth',
 ]
 SEP = '=' * 80
 

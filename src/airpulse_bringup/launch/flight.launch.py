@@ -9,10 +9,11 @@ Arguments:
   profile:=NAME           reference profile (see config/*.yaml, airpulse_controller).
   record:=true|false      start the recorder.
   bag:=DIR                bag directory for the recorder.
-  arm:=true|false         arm the controller at its first fresh estimate (default:
+  arm:=true|false         arm the controller at its first fresh estimates (default:
                           true on board:=sim, false on board:=esp32, where a person
-                          arms by hand: `ros2 service call /arm std_srvs/srv/SetBool
-                          "{data: true}"`, and disarms with data: false).
+                          arms by hand as the graph's flight director: `airpulse arm`,
+                          and disarms with `airpulse arm --off` or
+                          `ros2 service call /arm std_srvs/srv/SetBool "{data: false}"`).
   live:=true|false        start the live view (ground_station: Foxglove WebSocket server
                           on 127.0.0.1; port 8765, or a free one if another graph has it:
                           its log line "Foxglove WebSocket server on ws://..." names it).

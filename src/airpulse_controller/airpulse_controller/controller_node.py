@@ -19,9 +19,18 @@ Topics
   are the estimate's header.stamp (the IMU sample's stamp).
 - out ``control/status`` (airpulse_msgs/ControllerStatus, COMMAND_QOS): one per
   estimate (errors, integrators, saturation, failsafe).
-- service ``arm`` (std_srvs/SetBool): true arms (integrators reset, profile
-  time restarts at the next estimate, heading origin = yaw then); refused while
-  in failsafe. false disarms: neutral modulation with armed = false.
+- in  ``control/arm`` (airpulse_msgs/ArmRequest, COMMAND_QOS): arm = true arms
+  (integrators reset, profile time restarts at the next estimate, heading
+  origin = yaw then), only from the graph's ``director_node`` (flight_director;
+  publisher identity) and not in failsafe; from anyone else it is refused,
+  counted and reported once by name. arm = false disarms, from anyone (the
+  safe side), naming a sender other than the director.
+- out ``control/arm_reply`` (airpulse_msgs/ArmReply, COMMAND_QOS): one answer per
+  request (its request_id, success, armed, message).
+- service ``arm`` (std_srvs/SetBool): false disarms: neutral modulation with
+  armed = false. true is refused and reported (rclpy gives a service no caller
+  identity: docs/architecture.md, "Who may arm"); ``auto_arm`` arms at the
+  first fresh estimates without any request.
 
 Supervision (arming, disarming, failsafe, freshness) is the ROS-free
 :class:`airpulse_controller.supervisor.Supervisor`; this node hands it every
@@ -31,8 +40,8 @@ own ``estimator`` (publisher identity, :mod:`airpulse_ros.identity`); a stamp
 more than ``stamp_future_tolerance`` ahead of the clock or ``estimate_timeout``
 behind it is rejected and counted; staleness runs on the receipt time of the
 last fresh estimate; arming needs ``arm_fresh_estimates`` consecutive fresh
-estimates. A disarm is always accepted; the log names the other clients of the
-``arm`` service when someone else than the flight director may have asked.
+estimates. A disarm is always accepted; the log names the sender (``control/arm``) or the other
+clients of the ``arm`` service when someone else than the flight director may have asked.
 
 Units: the paper's gains act on degree errors; the same numbers act here on
 radians with the identical loop gain (the loop is linear). The STAR parameter
@@ -72,7 +81,15 @@ from airpulse_controller.references import (
 )
 from airpulse_controller.supervisor import FreshnessConfig, Output, Supervisor
 from airpulse_estimator.heading import heading_from_euler
-from airpulse_msgs.msg import AttitudeEstimate, AttitudeSetpoint, ControllerStatus, LinkStatus, Modulation
+from airpulse_msgs.msg import (
+    ArmReply,
+    ArmRequest,
+    AttitudeEstimate,
+    AttitudeSetpoint,
+    ControllerStatus,
+    LinkStatus,
+    Modulation,
+)
 from airpulse_ros import COMMAND_QOS, STATE_QOS, run_node, stamp_to_ns
 from airpulse_ros.identity import PublisherGate, create_identified_subscription
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters
@@ -183,7 +200,10 @@ def parameter_table(channel: str) -> list[Param]:
               'estimator', low=1, high=1000, read_only=True),
         Param('estimator_node', 'estimator', 'the only node whose attitude is used (publisher identity)',
               read_only=True),
-        Param('auto_arm', False, 'arm at the first fresh estimate (default: wait for the arm service)'),
+        Param('director_node', 'flight_director', 'the only node whose control/arm requests arm the '
+              'controller (publisher identity)', read_only=True),
+        Param('auto_arm', False, 'arm at the first fresh estimates (default: wait for the flight director\'s '
+              'control/arm request)'),
         # reference
         Param('reference', 'profile', 'reference source', choices=('profile', 'topic', 'fixed')),
         Param('pitch_setpoint_deg', -34.0, 'fixed pitch setpoint [deg] (REP 103: nose-up < 0); also the '
@@ -298,6 +318,11 @@ class AttitudeControllerNode(Node):
         create_identified_subscription(self, AttitudeEstimate, 'attitude', self._on_attitude, COMMAND_QOS)
         self.create_subscription(AttitudeSetpoint, 'attitude/setpoint', self._on_setpoint, COMMAND_QOS)
         self.create_service(SetBool, 'arm', self._on_arm)
+        self.arm_reply_pub = self.create_publisher(ArmReply, 'control/arm_reply', COMMAND_QOS)
+        self.director_gate = PublisherGate(self, 'control/arm', self.p['director_node'])
+        create_identified_subscription(self, ArmRequest, 'control/arm', self._on_arm_request, COMMAND_QOS)
+        self.refused_arm_requests = 0   # arm requests from anyone else than the director
+        self._refusals_reported: set[str] = set()
         self.realtime = declare_realtime(self, priority=44)   # applied by run_node / the composed graph
         self.link_gate = PublisherGate(self, 'board/link', 'board_bridge')
         create_identified_subscription(self, LinkStatus, 'board/link', self._on_link, STATE_QOS)
@@ -426,9 +451,32 @@ class AttitudeControllerNode(Node):
             return
         self._emit(self.supervisor.on_link(self._now_ns(), bool(msg.connected), msg.port, msg.heartbeat_age))
 
+    def _refuse_arm(self, who: str) -> str:
+        """An arm request not from the graph's director: refused, counted, reported once per sender."""
+        self.refused_arm_requests += 1
+        message = (f'arm refused: requested by {who}; the controller arms only on control/arm from the '
+                   f'graph\'s {self.p["director_node"]} (docs/architecture.md, "Who may arm")')
+        if who not in self._refusals_reported:
+            self._refusals_reported.add(who)
+            self.get_logger().error(message)
+        return message
+
+    def _on_arm_request(self, msg: ArmRequest, gid: bytes | None = None) -> None:
+        trusted, who = self.director_gate.check(gid)
+        if msg.arm:
+            ok, message = self.arm() if trusted else (False, self._refuse_arm(f'{who} on control/arm'))
+        else:
+            ok, message = self.disarm('' if trusted else f'{who} (control/arm)')
+        reply = ArmReply(request_id=msg.request_id, success=ok, armed=self.armed, message=message)
+        reply.header.stamp = self.get_clock().now().to_msg()
+        self.arm_reply_pub.publish(reply)
+
     def _on_arm(self, request, response):
         if request.data:
-            response.success, response.message = self.arm()
+            clients = self.arm_clients()
+            who = ('a client of the arm service (' + ', '.join(clients) + ')') if clients else \
+                'a client of the arm service'
+            response.success, response.message = False, self._refuse_arm(who)
         else:
             clients = [c for c in self.arm_clients() if not c.endswith('/flight_director')]
             who = ('a client of the arm service (other clients than the flight director: '

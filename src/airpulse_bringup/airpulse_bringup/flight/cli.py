@@ -16,6 +16,8 @@ COMMANDS: Commands = {
             'fly the simulated robot closed-loop (the main job)'),
     'fly': ('airpulse_bringup.flight.commands:fly_main', 'fly the real board: the graph on --port URL'),
     'run': ('airpulse_bringup.flight.commands:run_main', 'start one node as `ros2 run` would'),
+    'arm': ('airpulse_bringup.flight.arm_cli:main',
+            'arm (or `--off`: disarm) the controller of a `ros2 launch` graph as its flight director'),
     'firmware': ('airpulse_bringup.flight.firmware_deploy:main',
                  'the board firmware: `firmware deploy --port PORT` (mpremote)'),
     'import-csv': ('airpulse_bringup.analysis.import_csv:main',

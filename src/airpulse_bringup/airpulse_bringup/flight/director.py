@@ -224,7 +224,7 @@ class Flight:
         deadline = time.monotonic() + 15.0
         while True:
             self._check_alive()
-            ok, message = self.director.set_armed(True)
+            ok, message = self.director.set_armed(True, timeout=2.0)
             if ok or time.monotonic() > deadline:
                 break
             time.sleep(0.2)
@@ -322,8 +322,8 @@ class Flight:
         _wait(lambda: bool(found.extend(self.director.arm_clients()) or found), 2.0, period=0.1)
         others = sorted(set(found))
         who = ('by ' + ', '.join(others)) if others else 'by a node no longer on the graph'
-        raise FlightError(f'the controller was disarmed {who} (arm service clients other than the flight '
-                          'director); flight stopped', EXIT_DISARMED_ELSEWHERE)
+        raise FlightError(f'the controller was disarmed {who} (arm service clients and control/arm senders '
+                          'other than the flight director); flight stopped', EXIT_DISARMED_ELSEWHERE)
 
     def _shutdown(self):
         if self.graph is None:

@@ -2,10 +2,11 @@
 
 It takes ``board/link`` (from the graph's bridge only) and ``board/power``, samples the newest
 ``control/status`` and ``control/modulation`` on demand (:class:`FlightProbe`), asks the graph who is
-on it, who records what and who else holds an ``arm`` client, and calls the controller's ``arm`` and
-``sim_board``'s ``sim/unpause`` services. The flight sequence that uses it is
-:mod:`airpulse_bringup.flight.director`. rclpy is imported only when a director is made
-(``airpulse --help`` stays fast).
+on it, who records what and who else holds an ``arm`` client or sends on ``control/arm``, arms and
+disarms the controller on ``control/arm`` (:class:`airpulse_controller.arm_service.ArmClient`: the
+controller arms on no other node's request) and calls ``sim_board``'s ``sim/unpause`` service.
+The flight sequence that uses it is :mod:`airpulse_bringup.flight.director`. rclpy is imported
+only when a director is made (``airpulse --help`` stays fast).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import math
 import sys
 import threading
 
-from airpulse_controller.arm_service import ARM_SERVICE, arm_service_clients
+from airpulse_controller.arm_service import ArmClient, arm_request_senders, arm_service_clients
 
 UNPAUSE_SERVICE = 'sim/unpause'
 
@@ -26,7 +27,7 @@ def director_class():
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from std_srvs.srv import SetBool, Trigger
+    from std_srvs.srv import Trigger
 
     from airpulse_bringup.sampled_clock import SampledSimClock
     from airpulse_msgs.msg import ControllerStatus, LinkStatus, Modulation, PowerStatus
@@ -82,7 +83,7 @@ def director_class():
             self.link_gate = PublisherGate(self, 'board/link', 'board_bridge')
             create_identified_subscription(self, LinkStatus, 'board/link', self._on_link, STATE_QOS)
             self.create_subscription(PowerStatus, 'board/power', self._on_power, 10)
-            self.arm_client = self.create_client(SetBool, ARM_SERVICE)
+            self.arming = ArmClient(self)
             self.unpause_client = self.create_client(Trigger, UNPAUSE_SERVICE)
             self.board_params_client = self.create_client(GetParameters, '/sim_board/get_parameters')
             # the sim clock read from the newest /clock when the flight looks at it, not set by a
@@ -150,19 +151,13 @@ def director_class():
             self.power = msg
 
         def set_armed(self, armed: bool, timeout: float = 5.0) -> tuple[bool, str]:
-            if not self.arm_client.wait_for_service(timeout_sec=timeout):
-                return False, f'service {self.arm_client.srv_name} not available'
-            done = threading.Event()
-            future = self.arm_client.call_async(SetBool.Request(data=armed))
-            future.add_done_callback(lambda _: done.set())
-            if not done.wait(timeout):
-                return False, 'no answer from the arm service'
-            result = future.result()
-            return bool(result.success), result.message
+            """Arm or disarm on ``control/arm``; (success, the controller's answer)."""
+            return self.arming.request(armed, timeout)
 
         def arm_clients(self) -> list[str]:
-            """Nodes other than this one with a client of the controller's ``arm`` service."""
-            return arm_service_clients(self)
+            """Nodes other than this one with a client of the controller's ``arm`` service or
+            sending on ``control/arm``."""
+            return sorted(set(arm_service_clients(self)) | set(arm_request_senders(self)))
 
         def missing_nodes(self, names: list[str]) -> list[str]:
             present = set(self.get_node_names())
