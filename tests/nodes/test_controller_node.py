@@ -259,7 +259,7 @@ def test_board_link_loss_disarms(ros_context):
     assert ros_context.spin_until(lambda: link_pub.get_subscription_count() >= 1, 10.0)
     link_pub.publish(LinkStatus(connected=True, port='tcp://127.0.0.1:5760'))
     assert rig.pump(lambda: rig.node.link_connected is True)
-    assert rig.pump(lambda: len(rig.mods) >= 3)
+    assert rig.pump(lambda: rig.node.supervisor.consecutive_fresh >= 3)   # arm_fresh_estimates
     assert rig.call_arm(True).success
     assert rig.pump(lambda: any(m.armed for m in rig.mods))
     link_pub.publish(LinkStatus(connected=False, port='tcp://127.0.0.1:5760', heartbeat_age=0.6))
