@@ -105,6 +105,16 @@ def test_calibrate_command_refuses_bad_options(capsys):
     assert 'wing_colour' in capsys.readouterr().err
     assert cal.main([str(FLIGHT_LOG), '--split', '0.99']) == 2
     assert '--split' in capsys.readouterr().err
+    assert cal.main([str(FLIGHT_LOG), '--terms', 'pitch,beauty']) == 2
+    assert '--terms' in capsys.readouterr().err
+
+
+def test_objective_keeps_only_the_named_terms():
+    part = {'pitch_fit_pct': 50.0, 'accel_mean_g': [1.1, 1.0], 'accel_std_g': [1.0, 1.0],
+            'forward_mean_g': [0.0, 0.1], 'power_w': [1.0, 1.0]}
+    assert cal.cost_of(part) == pytest.approx(3.0 * 0.5 + (1.0 + 4.0) / 4.0)
+    assert cal.cost_of(part, ('accel_mean', 'power')) == pytest.approx(0.25)
+    assert cal.cost_of(part, ('pitch',)) == pytest.approx(1.5)
 
 
 def test_onboard_pid_fit_recovers_a_known_clamped_controller():

@@ -4,7 +4,8 @@ Closed-loop replay (paper Methods "Closed-loop system identification" for the Fi
 "Demonstration of undulatory free flight" for the body-motion numbers): each log's pitch
 reference (:mod:`airpulse_bringup.flight.replay`) is flown by the in-process twin
 (:mod:`airpulse_bringup.analysis.twin`: plant, IMU, estimator, control law and CPG, no ROS),
-released at the log's hand-held pitch, on the trial's channel and gains (options). The named
+released at the log's hand-held pitch, on the trial's channel (option) and the board's own pitch
+controller identified from the log's command (:func:`identify_onboard_pid`; or options). The named
 parameters of :data:`~airpulse_bringup.analysis.twin.PARAMETERS` are fitted within their
 physical bounds (``scipy.optimize.minimize``, bounded Powell in normalised coordinates) to
 
@@ -13,7 +14,8 @@ physical bounds (``scipy.optimize.minimize``, bounded Powell in normalised coord
 
 on the FIT part of every log (the flight's first ``--split`` fraction): fit = the twin fit of
 the slow pitch (RLS slow pitch; legacy ``LRS_pitch``), the paper's Fit definition; the body
-terms are normalised by the issue's tolerances (10 %, 10 %, 0.05 g, 5 %). The rest of each
+terms are normalised by the issue's tolerances (10 %, 10 %, 0.05 g, 5 %); ``--terms`` keeps some
+of them. Each evaluation flies ``--seeds`` sensor-noise seeds and averages. The rest of each
 flight is HELD OUT and reported apart, before and after. The result is a params file (YAML):
 each parameter's value, default, bounds and meaning, the logs, the fit before/after.
 """
@@ -219,13 +221,18 @@ def _part_stats(trial: Trial, flight, lo: float, hi: float) -> dict:
     }
 
 
-def cost_of(s: dict) -> float:
-    """The objective J of one part (module docstring)."""
+TERMS = ('pitch', 'accel_mean', 'accel_std', 'forward', 'power')
+
+
+def cost_of(s: dict, terms=TERMS) -> float:
+    """The objective J of one part (module docstring), over the named ``terms`` only."""
     fit = s['pitch_fit_pct'] if math.isfinite(s['pitch_fit_pct']) else -100.0
     am, asd, fw, pw = s['accel_mean_g'], s['accel_std_g'], s['forward_mean_g'], s['power_w']
-    body = (((am[0] / am[1] - 1.0) / 0.1) ** 2 + ((asd[0] / asd[1] - 1.0) / 0.1) ** 2
-            + ((fw[0] - fw[1]) / 0.05) ** 2 + ((pw[0] / pw[1] - 1.0) / 0.05) ** 2)
-    return PITCH_WEIGHT * (1.0 - fit / 100.0) + body / 4.0
+    body = {'accel_mean': ((am[0] / am[1] - 1.0) / 0.1) ** 2,
+            'accel_std': ((asd[0] / asd[1] - 1.0) / 0.1) ** 2,
+            'forward': ((fw[0] - fw[1]) / 0.05) ** 2, 'power': ((pw[0] / pw[1] - 1.0) / 0.05) ** 2}
+    j = PITCH_WEIGHT * (1.0 - fit / 100.0) if 'pitch' in terms else 0.0
+    return j + sum(v for k, v in body.items() if k in terms) / 4.0
 
 
 def _mean_stats(parts: list[dict]) -> dict:
@@ -242,7 +249,8 @@ def _mean_stats(parts: list[dict]) -> dict:
 
 
 def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gains,
-             integral_limit_deg: float = 0.0, seeds: int = 1, delta_s_max_deg: float = 15.0) -> dict:
+             integral_limit_deg: float = 0.0, seeds: int = 1, delta_s_max_deg: float = 15.0,
+             terms=TERMS) -> dict:
     """Fly every trial with ``values``; the fit part's and held-out part's numbers per trial.
 
     With ``seeds`` > 1 each trial is flown that many times (IMU and power-sensor noise seeds
@@ -264,12 +272,13 @@ def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gain
                 parts[key].append(_part_stats(tr, f, lo, hi))
         out.append({'log': tr.source, **{k: _mean_stats(v) for k, v in parts.items()}, 'seeds': len(flights),
                     '_flight': flights[0]})
-    return {'trials': out, 'cost': float(sum(cost_of(t['fit_part']) for t in out))}
+    return {'trials': out, 'cost': float(sum(cost_of(t['fit_part'], terms) for t in out))}
 
 
 def calibrate(trials: list[Trial], names=DEFAULT_PARAMS, split: float = 0.6, channel: str = 'offset',
               gains=(0.6, 0.45, 0.05), max_evals: int = 150, progress=None,
-              integral_limit_deg: float = 0.0, seeds: int = 1, delta_s_max_deg: float = 15.0) -> dict:
+              integral_limit_deg: float = 0.0, seeds: int = 1, delta_s_max_deg: float = 15.0,
+              terms=TERMS) -> dict:
     """Bounded Powell over the normalised parameters ``names``; returns values and both evaluations."""
     from scipy.optimize import minimize
 
@@ -287,18 +296,18 @@ def calibrate(trials: list[Trial], names=DEFAULT_PARAMS, split: float = 0.6, cha
     def objective(x):
         evals[0] += 1
         j = evaluate(trials, values_of(x), split, channel, gains, integral_limit_deg, seeds,
-                     delta_s_max_deg)['cost']
+                     delta_s_max_deg, terms)['cost']
         if j < best[0]:
             best[0], best[1] = j, np.array(x)
         if progress:
             progress(evals[0], j, best[0])
         return j
 
-    before = evaluate(trials, {}, split, channel, gains, integral_limit_deg, seeds, delta_s_max_deg)
+    before = evaluate(trials, {}, split, channel, gains, integral_limit_deg, seeds, delta_s_max_deg, terms)
     minimize(objective, x0, method='Powell', bounds=[(0.0, 1.0)] * len(specs),
              options={'maxfev': int(max_evals), 'xtol': 1e-3, 'ftol': 1e-4})
     values = values_of(best[1])
-    after = evaluate(trials, values, split, channel, gains, integral_limit_deg, seeds, delta_s_max_deg)
+    after = evaluate(trials, values, split, channel, gains, integral_limit_deg, seeds, delta_s_max_deg, terms)
     return {'values': values, 'before': before, 'after': after, 'evaluations': evals[0]}
 
 
@@ -398,6 +407,8 @@ def main(argv: list[str] | None = None) -> int:
                     help=f'parameters to fit, comma separated (known: {", ".join(BY_NAME)})')
     ap.add_argument('--split', type=float, default=0.6, help='fit part = this fraction of each flight (0.6)')
     ap.add_argument('--max-evals', type=int, default=150, help='objective evaluations (150)')
+    ap.add_argument('--terms', default=','.join(TERMS),
+                    help=f'objective terms, comma separated (default all: {",".join(TERMS)})')
     ap.add_argument('--seeds', type=int, default=3,
                     help='flights per evaluation, sensor-noise seeds 0..N-1, numbers averaged (3)')
     ap.add_argument('-o', '--output', default='calibrated_plant.yaml', help='params file to write (YAML)')
@@ -408,6 +419,10 @@ def main(argv: list[str] | None = None) -> int:
     if unknown or not names:
         print(f'airpulse calibrate: --params: unknown {", ".join(unknown) or "(none given)"}; '
               f'known: {", ".join(BY_NAME)}', file=sys.stderr)
+        return 2
+    terms = tuple(t.strip() for t in args.terms.split(',') if t.strip())
+    if not terms or set(terms) - set(TERMS):
+        print(f'airpulse calibrate: --terms {args.terms!r}: known terms {", ".join(TERMS)}', file=sys.stderr)
         return 2
     if not 0.2 <= args.split <= 0.9:
         print(f'airpulse calibrate: --split {args.split}: must lie in [0.2, 0.9]', file=sys.stderr)
@@ -458,9 +473,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f'  {k} evaluations, J {j:.3f} (best {best:.3f}), {elapsed:.0f} s', flush=True)
 
     result = calibrate(trials, names, args.split, args.channel, gains, args.max_evals, progress, limit,
-                       max(1, args.seeds), out_limit)
+                       max(1, args.seeds), out_limit, terms)
     doc = params_document(result, args.logs, args.channel, gains, args.split, limit, onboard)
     doc['delta_s_max_deg'] = out_limit
+    doc['terms'] = list(terms)
     for stage in ('before', 'after'):
         for t, tr in zip(doc[stage]['trials'], trials, strict=True):
             t['identified'] = closed_loop_models(tr, result[stage]['trials'][trials.index(tr)]['_flight'])

@@ -61,6 +61,8 @@ PARAMETERS: tuple[Parameter, ...] = (
               '(+-15 mm: battery and board height; sets the pendulum stiffness m g h)', -0.015, 0.015),
     Parameter('hinge_aero_coeff', 'aerodynamic hinge moment k phi\'|phi\'| of the servo load [N m s^2]',
               0.4e-4, 3.0e-4),
+    Parameter('force_scale', 'flapping force over the clamped rig\'s profile [-] (free body: the '
+              'undulating fuselage changes the wings\' airflow; 0.5..1.2)', 0.5, 1.2),
     Parameter('imu_offset_x', 'IMU ahead of the inertia table\'s origin [m] (board placement: +-30 mm)',
               -0.03, 0.03),
     Parameter('imu_offset_z', 'IMU above the inertia table\'s origin [m] (+-30 mm)', -0.03, 0.03),
@@ -82,7 +84,8 @@ def _get(p: PlantParams | None, name: str) -> float:
             'rot_damping_pitch': p.rot_damping[1], 'servo_tau': p.servo_tau,
             'servo_rate_max': p.servo_rate_max, 'cg_offset_x': -p.ac[0] + PlantParams().ac[0],
             'cg_offset_z': -p.ac[2] + PlantParams().ac[2],
-            'hinge_aero_coeff': p.hinge_aero_coeff, 'imu_offset_x': p.imu_offset[0],
+            'hinge_aero_coeff': p.hinge_aero_coeff, 'force_scale': p.force_scale,
+            'imu_offset_x': p.imu_offset[0],
             'imu_offset_z': p.imu_offset[2]}[name]
 
 
@@ -108,7 +111,7 @@ def plant_params(values: dict[str, float], base: PlantParams | None = None) -> P
         eff[1] = values['eff_pitch_star']
     if 'rot_damping_pitch' in values:
         rot[1] = values['rot_damping_pitch']
-    for name in ('servo_tau', 'servo_rate_max', 'hinge_aero_coeff'):
+    for name in ('servo_tau', 'servo_rate_max', 'hinge_aero_coeff', 'force_scale'):
         if name in values:
             kw[name] = float(values[name])
     if 'imu_offset_x' in values or 'imu_offset_z' in values:
