@@ -66,6 +66,14 @@ Flapping forces (Methods "Characterization of compliant wings",
     (Methods, U_ref = 2 Phi f r_2). A STAR stroke therefore stretches and
     scales the two halves of the profile. The paper does not give the
     profile's phase origin: its Fz maximum is put at mid-downstroke (ASSUMED).
+    In free flight the profile is scaled by ``force_scale`` 0.72, CALIBRATED on
+    the real trial's acceleration magnitude and its servo power together with
+    ``hinge_aero_coeff`` (``airpulse calibrate LOG --params
+    force_scale,hinge_aero_coeff --terms accel_mean,accel_std,power``,
+    config/plant_calibrated_trial2.yaml, docs/twin.md): the rig's estimate
+    (full wing minus the membrane-removed baseline, on a clamped body) gives
+    |a| 2.0 +- 0.9 g in flight where the log has 1.59 +- 0.80 g; the clamped-body
+    pitch moment over delta_s = +-15 deg stays ~21 mN m (23.5 at scale 1).
     Fy (mean -0.018 N, rig asymmetry) is not used. The force acts at the
     wing's centre of pressure H_w + r_2 e_w(phi) + (cp_chord_x, 0, 0),
     r_2 = 0.128 m (Methods), cp_chord_x = -30 mm (ASSUMED), so a symmetric
@@ -81,10 +89,11 @@ Calibrated control moments (Results "Mapping forces and torques", appendix
     "(ii) Linear stroke asymmetry") are added, ``effectiveness`` =
     (My/delta_s 0.03, My/A_s -0.03, Mx/delta_d 0.015, Mz/delta_d -0.004,
     Mx/A_d -0.025, Mz/A_d 0) N m per rad / per unit A. Totals on a clamped
-    body (:meth:`Plant.cycle_average_wrench`, as the rig): ~22 mN m over
-    delta_s = +-15 deg (paper ~21), ~16 mN m over A_s = +-0.3 (paper ~15),
-    ~7 and ~3 mN m over amplitude 40-70 deg and frequency 2.5-4 Hz (paper
-    ~3.5 and ~2.1). Signs: delta_s up -> nose down; A_s > 0 -> nose up. The
+    body (:meth:`Plant.cycle_average_wrench`, as the rig; at ``force_scale``
+    0.72): ~21 mN m over delta_s = +-15 deg (paper ~21; 23.5 at scale 1),
+    ~16 mN m over A_s = +-0.3 (paper ~15); the amplitude and frequency totals
+    scale with ``force_scale`` (paper ~3.5 and ~2.1 mN m over amplitude 40-70
+    deg and frequency 2.5-4 Hz). Signs: delta_s up -> nose down; A_s > 0 -> nose up. The
     paper gives no sign for the differential channels; as the controller's
     allocation infers: delta_d > 0 (right wing higher, less force) -> right
     roll and a clockwise turn; A_d > 0 (right wing faster downstroke) -> left
@@ -122,14 +131,14 @@ Translation and the IMU (Results "Demonstration of undulatory free flight")
 Calibration result (``airpulse bench plant``, 20 s open loop at the nominal
 rhythm 3.25 Hz, zeta 45 deg, delta 0; accelerometer through the IMU model at
 100 Hz), against the paper and the real flight ``pitch_offset_trial2.csv``:
-pitch undulation 74 deg peak to peak at 3.27 Hz (paper: approaching 70 deg;
-log 73 deg at 3.27 Hz), pitch std 25.0 deg (log 24.4), trim -20 deg (log
-mean -22.5); |accel| 2.0 +- 0.9 g, peak 4.3 g (paper 1.594 +- 0.816 g, peak
-5.475 g; log 1.41 +- 0.76 g); servo power 6.1 W (paper 5.87-6.04 W). Known
-difference: the mean forward specific force is -0.26 g (paper +0.32 g),
-mostly the Coriolis term -2 omega x c' of the CG moving in the body while
-the body pitches in phase with the wings; a Madgwick filter fed by this IMU
-therefore reads the pitch ~10 deg more nose-up than the truth.
+pitch undulation 69 deg peak to peak at 3.27 Hz (paper: approaching 70 deg;
+log 73 deg at 3.27 Hz), pitch std 23.7 deg (log 24.4), mean -22.5 deg (log
+-22.5); |accel| 1.66 +- 0.79 g, peak 3.5 g (paper 1.594 +- 0.816 g, peak
+5.475 g; log 1.41 +- 0.76 g over the whole log, 1.59 +- 0.80 g in flight);
+servo power 6.0 W (paper 5.87-6.04 W). Known difference: the mean forward
+specific force is -0.10 g (paper +0.32 g): in the closed-loop replay the
+Coriolis term -2 omega x c' of the CG moving in the body while the body
+pitches in phase with the wings alone gives -0.49 g (docs/twin.md).
 """
 
 from __future__ import annotations
@@ -221,8 +230,10 @@ class PlantParams:
     ground: bool = True
     # servo load: aerodynamic hinge moment k phi'|phi'| [N m s^2] (ASSUMED: half the rig's
     # force amplitude, ~0.25 N per wing, at r_2 at the nominal peak stroke rate)
-    hinge_aero_coeff: float = 1.2e-4
-    force_scale: float = 1.0
+    # (CALIBRATED on the real trial with force_scale: its servo power, docs/twin.md)
+    hinge_aero_coeff: float = 1.17e-4
+    # the rig's phase-resolved force in free flight (CALIBRATED: the trial's |a|, docs/twin.md)
+    force_scale: float = 0.72
     # calibrated stroke-averaged moments [N m per rad or per unit A]:
     # (My/delta_s, My/A_s, Mx/delta_d, Mz/delta_d, Mx/A_d, Mz/A_d)
     effectiveness: tuple[float, ...] = (0.03, -0.03, 0.015, -0.004, -0.025, 0.0)

@@ -267,8 +267,9 @@ def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gain
                     initial_pitch_deg=tr.initial_pitch_deg, integral_limit_deg=integral_limit_deg,
                     delta_s_max_deg=delta_s_max_deg)
             flights.append(f)
-            for key, (lo, hi) in (('fit_part', (0.0, cut)), ('held_out', (cut, tr.duration_s + 1.0)),
-                                  ('whole', (0.0, tr.duration_s + 1.0))):
+            # the real flight's samples up to its last flapping pulse (not the parked wings after)
+            end = tr.duration_s + 1e-9
+            for key, (lo, hi) in (('fit_part', (0.0, cut)), ('held_out', (cut, end)), ('whole', (0.0, end))):
                 parts[key].append(_part_stats(tr, f, lo, hi))
         out.append({'log': tr.source, **{k: _mean_stats(v) for k, v in parts.items()}, 'seeds': len(flights),
                     '_flight': flights[0]})
