@@ -169,7 +169,8 @@ def parameter_table(channel: str) -> list[Param]:
         Param('derivative_cutoff_hz', 2.0, 'low-pass cutoff of the measured rate in the D term [Hz]',
               low=0.1, high=50.0),
         Param('pitch_integral_limit_deg', 0.0, '|pitch integral term| bound [deg of nu] (0: only the '
-              'allocation bounds; the real trial\'s board: 1.35, docs/twin.md)', low=0.0, high=30.0),
+              'allocation bounds; the real trial\'s board, in stroke offset: 0.84, docs/twin.md)',
+              low=0.0, high=30.0),
         Param('pitch_feedback', 'pitch_slow', 'pitch feedback field of AttitudeEstimate',
               choices=('pitch_slow', 'pitch'), read_only=True),
         # bounds u_min/u_max (symmetric) and per-wing limits

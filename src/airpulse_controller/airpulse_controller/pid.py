@@ -20,8 +20,9 @@ paper's control law at steady state):
   push it (the allocation's limits are handed to :meth:`Pid.update` mapped into
   nu-space). The integral term is also kept inside those limits, and inside
   +-``integral_limit`` when one is given: the board of the paper's flights
-  clamps its integral term to about +-1.35 deg of stroke offset (identified
-  from the real trial's logged command, docs/twin.md "The onboard controller").
+  clamps its integral term to about +-1.35 deg of its command, 0.84 deg of
+  stroke offset (identified from the real trial's logged command, docs/twin.md
+  "The onboard controller").
 - Yaw: the error is wrapped to (-pi, pi] and the measurement difference used
   for the derivative is wrapped too (:func:`wrap_pi`).
 - The integrator stores the integral *term* ``Ki int e``, so a change of Ki
