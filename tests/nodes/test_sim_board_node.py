@@ -207,3 +207,43 @@ def test_bad_parameters_stop_the_node_naming_them(ros_graph):
     remote = g.start('sim_board', '-p', 'listen:=tcp://0.0.0.0:5760')
     assert remote.wait(timeout=20) == 2
     assert 'loopback' in g.output(remote)
+
+
+def test_a_resume_asked_just_before_the_pause_ends_that_pause(ros_graph):
+    """The director arms at the board's pause and unpauses as soon as it sees it; its request may
+    arrive before the board's loop has paused. The board pauses there (the arming sample stays the
+    same) and resumes at once, instead of waiting for ever."""
+    from rosgraph_msgs.msg import Clock
+    from std_srvs.srv import Trigger
+
+    g = ros_graph
+    port = free_port()
+    clock = g.collect('/clock', Clock)
+    proc = g.start('sim_board', '-p', f'listen:=tcp://127.0.0.1:{port}', '-p', 'publish_clock:=true',
+                   '-p', 'start_paused:=true', '-p', 'pause_at_s:=0.5', '-p', 'real_time_factor:=0.25')
+    host, sock = _tcp_host(port, time.monotonic() + 20.0)
+    cli = g.node.create_client(Trigger, '/sim/unpause')
+
+    def unpause() -> Trigger.Response:
+        assert cli.wait_for_service(timeout_sec=10.0)
+        while True:          # refused until the board has taken this host's connection
+            fut = cli.call_async(Trigger.Request())
+            assert g.spin_until(lambda f=fut: (host.pump(), f.done())[1], 10.0)
+            if fut.result().success:
+                return fut.result()
+            assert 'no host' in fut.result().message
+
+    def sim_time() -> float:
+        host.pump()
+        return stamp_to_ns(clock[-1].clock) * 1e-9 if clock else -1.0
+    try:
+        unpause()
+        assert g.spin_until(lambda: sim_time() > 0.05, 10.0), g.output(proc)
+        assert sim_time() < 0.45         # a quarter of real time: the pause at 0.5 s is ahead
+        assert unpause().message == 'running'
+        assert g.spin_until(lambda: sim_time() > 0.7, 15.0), g.output(proc)
+    finally:
+        sock.close()
+    assert g.stop(proc) in (0, -2)
+    out = g.output(proc)
+    assert 'paused at 0.500 s' in out and 'running from 0.500 s' in out, out[-2000:]

@@ -363,7 +363,11 @@ class SimBoardNode(Node):
                 with self._lock:
                     rc, pause_at = self._rc_override, self._pause_at
                     unpause = self._unpause.is_set()
-                    self._unpause.clear()
+                    # a resume asked for just before the pause it ends (the director arms at the pause
+                    # and unpauses as soon as it sees it, maybe before this loop has paused) stays
+                    # pending until that pause: consumed, it would leave the board paused for ever
+                    if self.paused or not 0.0 <= pause_at:
+                        self._unpause.clear()
                 if rc != fw.rc_override:
                     fw.set_rc_override(rc)
                 if fw.log:
