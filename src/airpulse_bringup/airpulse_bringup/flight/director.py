@@ -38,6 +38,7 @@ EXIT_DOMAIN_BUSY = 7
 EXIT_INTERRUPTED = 130
 IMU_WAIT_S = 2.0       # after the board heartbeat, for its IMU frames (the bridge's imu_timeout is 0.5 s)
 RECORDER_WAIT_S = 10.0  # for the recorder's subscriptions to every flight topic before arming
+SIM_CLOCK_STALL_S = 10.0  # wall seconds the sim clock may stand still mid-flight before the flight stops
 
 
 class FlightError(RuntimeError):
@@ -241,9 +242,19 @@ class Flight:
         start, wall_start = clock(), time.monotonic()
         seen_armed = False
         next_look = 0.0
+        last_t, last_advance = -1.0, wall_start
         try:
             while (t := clock() - start) < self.args.duration:
                 self._check_alive()
+                if t > last_t:
+                    last_t, last_advance = t, time.monotonic()
+                elif time.monotonic() - last_advance > SIM_CLOCK_STALL_S:
+                    # the board's lockstep releases itself when the host is silent, so a clock that
+                    # stands still is a board that stopped: without this the flight would never end
+                    self.director.set_armed(False, timeout=1.0)
+                    raise FlightError(f'the sim clock stood still at {t:.3f} s of the flight for '
+                                      f'{SIM_CLOCK_STALL_S:g} s of wall time; controller disarmed, '
+                                      'flight stopped', 1)
                 if self.director.link_lost:
                     self.director.set_armed(False, timeout=1.0)
                     raise FlightError('board link lost (no heartbeat); controller disarmed, flight stopped',
