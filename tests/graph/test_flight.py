@@ -43,14 +43,15 @@ class Run:
     bound below is in sim time (docs/simulation.md, "Time"), none is loosened for host stalls.
     """
 
-    def __init__(self, args: list[str], tmp_path: Path, domain_id: int | None = None):
+    def __init__(self, args: list[str], tmp_path: Path, domain_id: int | None = None,
+                 prefix: tuple[str, ...] = ()):
         if args[:1] == ['sim'] and '--speed' not in args and '--port' not in args:
             args = [*args, '--speed', 'max']
         self.domain_id = domain_id or allocate_domain_id()
         self.log_path = tmp_path / f'airpulse-{len(list(tmp_path.glob("airpulse-*.log")))}.log'
         self._log = open(self.log_path, 'wb')
         self.proc = subprocess.Popen(
-            [AIRPULSE, *args, *EXTRA_ARGS, '--domain-id', str(self.domain_id)], cwd=tmp_path,
+            [*prefix, AIRPULSE, *args, *EXTRA_ARGS, '--domain-id', str(self.domain_id)], cwd=tmp_path,
             env=graph_env(self.domain_id), stdout=self._log, stderr=subprocess.STDOUT,
             start_new_session=True)
 

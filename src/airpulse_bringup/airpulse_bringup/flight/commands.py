@@ -65,7 +65,7 @@ def fly_graph(args, simulated: bool, port: str | None) -> int:
     domain_id = flight_domain(args.domain_id, port)
     if domain_id is None:
         return EXIT_DOMAIN_BUSY
-    os.environ.update(graph_environment(domain_id))
+    os.environ.update(graph_environment(domain_id, discovery=args.discovery_range))
     kind = 'sim' if simulated else 'flight'
     bag = (args.bag or Path('bags') / run_name(kind, args.channel)).resolve()
     run_dir = Path(f'{bag}.logs')

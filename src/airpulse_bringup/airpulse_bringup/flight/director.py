@@ -68,6 +68,7 @@ class Flight:
 
     def __init__(self, args, order, params_files, run_dir, domain_id, simulated, port):
         self.args = args
+        self.discovery = getattr(args, 'discovery_range', 'LOCALHOST')
         self.order = order
         self.params_files = params_files
         self.run_dir = run_dir
@@ -107,10 +108,11 @@ class Flight:
             # The simulated board stays a process of its own, as the real board is a
             # separate computer: the composed model is the host side in one process.
             if 'sim_board' in self.order:
-                self.board_graph = ProcessGraph(self.run_dir, self.domain_id, self.params_files)
+                self.board_graph = ProcessGraph(self.run_dir, self.domain_id, self.params_files,
+                                                self.discovery)
                 node = self.board_graph.start('sim_board')
                 print(f'  started sim_board (pid {node.proc.pid})', flush=True)
-            self.graph = ComposedGraph(self.domain_id, self.params_files)
+            self.graph = ComposedGraph(self.domain_id, self.params_files, self.discovery)
             for exe in self.order:
                 if exe != 'sim_board':
                     self.graph.start(exe)
@@ -118,7 +120,7 @@ class Flight:
             self.graph.add_node(self.director)
             self.graph.spin_in_background()
         else:
-            self.graph = ProcessGraph(self.run_dir, self.domain_id, self.params_files)
+            self.graph = ProcessGraph(self.run_dir, self.domain_id, self.params_files, self.discovery)
             for exe in self.order:
                 node = self.graph.start(exe)
                 print(f'  started {exe} (pid {node.proc.pid})', flush=True)

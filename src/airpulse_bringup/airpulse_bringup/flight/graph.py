@@ -135,10 +135,16 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def graph_environment(domain_id: int, base: dict | None = None) -> dict:
-    """The environment of a graph's processes: its domain, discovery on loopback only, unbuffered output."""
+DISCOVERY_RANGES = ('LOCALHOST', 'SUBNET')
+
+
+def graph_environment(domain_id: int, base: dict | None = None, discovery: str = 'LOCALHOST') -> dict:
+    """The environment of a graph's processes: its domain, discovery on loopback only (or, a graph
+    split across hosts, ``SUBNET``: README "Two hosts"), unbuffered output."""
+    if discovery not in DISCOVERY_RANGES:
+        raise ValueError(f'discovery range {discovery!r}: one of {DISCOVERY_RANGES}')
     env = dict(os.environ if base is None else base)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
     env['ROS_DOMAIN_ID'] = str(domain_id)
     env['PYTHONUNBUFFERED'] = '1'
     return env
@@ -195,11 +201,11 @@ class NodeProcess:
 class ProcessGraph:
     """Each node its own process, as ``ros2 run`` starts it."""
 
-    def __init__(self, run_dir: Path, domain_id: int, params_files: list[Path]):
+    def __init__(self, run_dir: Path, domain_id: int, params_files: list[Path], discovery: str = 'LOCALHOST'):
         self.run_dir = run_dir
         self.domain_id = domain_id
         self.params_files = params_files
-        self.env = graph_environment(domain_id)
+        self.env = graph_environment(domain_id, discovery=discovery)
         self.nodes: dict[str, NodeProcess] = {}
 
     def start(self, exe: str, extra_ros_args: tuple[str, ...] = ()) -> NodeProcess:
@@ -287,11 +293,12 @@ class ComposedGraph:
     """All nodes in this process: the flight path on one ``EventsExecutor`` thread,
     the raw-subscription tools (recorder, ground station) on a second executor."""
 
-    def __init__(self, domain_id: int, params_files: list[Path]):
+    def __init__(self, domain_id: int, params_files: list[Path], discovery: str = 'LOCALHOST'):
         import rclpy
         from rclpy.experimental import EventsExecutor
 
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = graph_environment(domain_id, discovery=discovery)[
+            'ROS_AUTOMATIC_DISCOVERY_RANGE']
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)
         self.domain_id = domain_id
         self.context = rclpy.Context()

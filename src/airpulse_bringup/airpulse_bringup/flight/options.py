@@ -29,6 +29,10 @@ def add_common(p: argparse.ArgumentParser) -> None:
                    help='normal scheduling for the flight nodes (default: SCHED_FIFO, locked memory, '
                         'frozen GC where permitted; README "Real-time scheduling")')
     p.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: a random free one)')
+    p.add_argument('--discovery-range', choices=('LOCALHOST', 'SUBNET'), default='LOCALHOST',
+                   help='ROS_AUTOMATIC_DISCOVERY_RANGE of the graph: LOCALHOST (this machine only), or '
+                        'SUBNET for a graph split across hosts, e.g. the recorder and the live view on a '
+                        'ground computer (README "Two hosts"; ROS_STATIC_PEERS passes through)')
     p.add_argument('--params-file', type=Path, action='append', default=[],
                    help='extra params file(s), applied after the defaults')
     p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',

@@ -33,6 +33,9 @@ docs/architecture.md, "Recording". The node is a thin layer over
   quiet (``drain_s`` at most), then writes the summary and ``metadata.yaml``; on
   SIGHUP (its starter died, airpulse_ros.lifetime) it writes them at once, without
   fsync, and ends within ``airpulse_ros.lifetime.DEATH_GRACE_S`` in any case;
+- a stream that resumes after ``gap_report_s`` of silence (and three of its
+  longest intervals before; the link to the graph was down) is reported once
+  per outage: "recording resumed after a gap of N s";
 - a write that fails (a full disk, ENOSPC, or any other OSError) stops the
   recording, not the node: it is logged once, the file is closed as it is
   (every chunk written before stays, ``airpulse bag repair`` restores the
@@ -64,6 +67,7 @@ from airpulse_ros import run_node
 from airpulse_ros.params import Param, ParameterRangeError, declare_parameters, regex_problem
 
 COMPRESSIONS = ('zstd', 'lz4', 'none')
+EVENT_TOPICS = frozenset({'/rosout', '/parameter_events'})   # no steady rate: silence says nothing
 
 
 
@@ -93,6 +97,9 @@ PARAMS = [
     Param('take_batch_ms', 10.0, 'after taking what is pending, let messages gather this long [ms] before '
           'the next wait (log times are then up to this late); 0: take each message on arrival',
           low=0.0, high=100.0, read_only=True),
+    Param('gap_report_s', 1.0, 'a stream silent this long [s] (and 3 of its longest intervals) that '
+          'resumes is reported: "recording resumed after a gap of N s" (a link to the graph was down)',
+          low=0.1, high=3600.0, read_only=True),
     Param('drain_s', 0.5, 'on SIGINT/SIGTERM keep taking messages at most this long [s]', low=0.0, high=10.0,
           read_only=True),
 ]
@@ -145,6 +152,9 @@ class RecorderNode(Node):
         self._depth = int(p['queue_depth'])
         self._batch_s = float(p['take_batch_ms']) * 1e-3
         self._drain_ns = int(p['drain_s'] * 1e9)
+        self._gap_ns = int(p['gap_report_s'] * 1e9)
+        self._gap_reported_ns = 0
+        self.gaps: list[float] = []   # the silences reported [s]
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
         # the sim clock set at each take from the newest /clock, not by a callback per /clock
         self._sim_clock = SampledSimClock(self)
@@ -231,10 +241,22 @@ class RecorderNode(Node):
         use_sim_time = self._use_sim_time
         clock = self.get_clock()
 
+        rx = [0, 0, 0]   # this topic's first and last receipt, longest interval, steady clock [ns]
+
         def write(data: bytes, info) -> None:
             now = clock.now().nanoseconds if use_sim_time else time.time_ns()
-            received[topic] += 1
-            self._last_message_ns = time.monotonic_ns()
+            n = received[topic] = received[topic] + 1
+            mono = self._last_message_ns = time.monotonic_ns()
+            last = rx[1]
+            if last:
+                interval = mono - last
+                if interval >= self._gap_ns:
+                    self._resumed(topic, rx, mono, n)
+                if interval > rx[2]:
+                    rx[2] = interval
+            else:
+                rx[0] = mono
+            rx[1] = mono
             if self.write_error is not None:
                 self.dropped_after_failure += 1
                 return
@@ -255,6 +277,19 @@ class RecorderNode(Node):
         sub = self.create_subscription(msg_type, topic, on_message, qos, raw=True)
         self._subs[topic] = (sub, type_name, qos, n_publishers)
         self._writers[topic] = (sub, write)
+
+    def _resumed(self, topic: str, rx: list[int], now_ns: int, n: int) -> None:
+        """Messages on ``topic`` again after ``gap_report_s`` or more of silence (a link to the graph
+        was down): said once per outage, by the first stream back. A stream: not an event topic, at
+        least 12 messages over at least ``gap_report_s``, the silence 3 times its longest interval."""
+        first_ns, last_ns, longest_ns = rx
+        if (topic in EVENT_TOPICS or n < 12 or last_ns - first_ns < self._gap_ns
+                or now_ns - last_ns < 3 * longest_ns or last_ns < self._gap_reported_ns):
+            return
+        self._gap_reported_ns = now_ns
+        self.gaps.append((now_ns - last_ns) * 1e-9)
+        self.get_logger().warning(f'recording resumed after a gap of {self.gaps[-1]:.1f} s (nothing '
+                                  f'received meanwhile; {topic} first back)')
 
     def _drain(self) -> None:
         """Take every message already waiting on any recorded topic, in one go.
