@@ -66,9 +66,9 @@ def _example_reference():
 
 @pytest.mark.slow   # among the slowest of tests/tools: make test runs it, make test-fast not
 def test_twin_flies_the_replayed_reference_of_the_example_log():
-    """Measured: the in-process twin and the ROS graph (`airpulse sim --reference-from`) agree on
-    this replay to about 1 % fit and 0.1 g (graph, before the calibrated lever arm: fit 8.9 %,
-    |a| 2.06 +- 0.96 g, forward -0.10 g; twin 9.6 %, 2.02 +- 0.89 g, -0.10 g)."""
+    """Measured: the in-process twin and the ROS graph (`airpulse sim --reference-from`, the board's
+    PID) agree on this replay to about 1.5 % fit and 0.02 g (docs/twin.md: twin 26.4 %, |a| 1.65 +-
+    0.76 g, forward +0.01 g; graph 25.0 %, 1.65 +- 0.76 g, +0.01 g). Here the file-name PID."""
     r = _example_reference()
     times, levels = np.array(r.step_times), np.radians(r.step_pitch_deg)
     f = twin.fly(lambda t: levels[np.searchsorted(times, t, 'right') - 1], r.duration_s,
