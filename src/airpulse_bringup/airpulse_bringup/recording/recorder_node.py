@@ -180,6 +180,7 @@ class RecorderNode(Node):
         self.dropped_after_failure = 0
         self._stop_requested_ns: int | None = None
         self.on_stopped = None  # called once recording has stopped (main(): shut rclpy down)
+        self._keep_subscriptions = False   # close() without destroying them (parent death)
         self.stopped = False
 
         self.poll_graph()
@@ -370,7 +371,7 @@ class RecorderNode(Node):
         self.stopped = True
         self._sim_clock.destroy()
         undestroyed = 0
-        for sub, *_ in self._subs.values():
+        for sub, *_ in ([] if self._keep_subscriptions else self._subs.values()):
             try:
                 self.destroy_subscription(sub)
             except InvalidHandle:  # the context is shut down already; the bag still closes
@@ -402,8 +403,10 @@ class RecorderNode(Node):
 
     def on_parent_death(self) -> None:
         """The process that started this node died (airpulse_ros.lifetime): finalise without the
-        drain and without waiting for the disk (no fsync; the page cache writes the file out)."""
+        drain and without waiting for the disk (no fsync; the page cache writes the file out), nor for
+        the middleware (the subscriptions stay: the executor no longer spins, the process ends)."""
         self.bag.sync = False
+        self._keep_subscriptions = True
 
     def install_signal_handlers(self) -> None:
         """SIGINT and SIGTERM: drain and finalise; a second signal stops at once."""
