@@ -343,11 +343,17 @@ def test_bad_parameter_refused_at_startup(ros_graph):
     assert 'servo_left' in ros_graph.output(proc)
 
 
-def _wingbeat_hz(states) -> float:
-    """Wingbeat frequency from the node's own steps: phase advanced over node-clock time."""
+def _wingbeat_hz(states, max_step_s: float = 0.04) -> float:
+    """Wingbeat frequency from the node's own steps: phase advanced over node-clock time, over the
+    steps the node took in full. A step after a stall longer than ``max_step_s`` (four servo periods
+    at 100 Hz: the CPG bounds one step's rhythm time there, ``StarCpgNode._measured_dt``, so a
+    descheduled node never jumps the wings) advances less than its clock time by design."""
     t = np.array([stamp_to_ns(s.header.stamp) for s in states]) * 1e-9
     w = np.array([s.phase_left for s in states])
-    return float((w[-1] - w[0]) / (2.0 * math.pi * (t[-1] - t[0])))
+    dt, dw = np.diff(t), np.diff(w)
+    full = dt <= max_step_s + 1e-9
+    assert full.mean() > 0.8, f'{(~full).sum()} of {len(dt)} steps after a stall'
+    return float(dw[full].sum() / (2.0 * math.pi * dt[full].sum()))
 
 
 def _pump_for(rig, seconds: float, period: float, publish) -> None:
