@@ -286,13 +286,21 @@ class Flight:
         """Unpause ``sim_board`` once the control loop is complete; its ``pause_at_s`` (-1: none)."""
         rec = 0 if self.args.no_record else 1
         needed = {'imu/data_raw': 1 + rec, 'attitude': 1 + rec, 'control/modulation': 1 + rec,
-                  'servo/command': 1 + rec, 'cpg/state': 1 + rec,
-                  # the flight nodes' clocks: one subscription each, or one for them all when composed
-                  # (ComposedGraph.share_sim_clock), and the recorder's
-                  '/clock': 1 + rec if self.args.composed else 4 + rec}
-        if not _wait(lambda: not self.director.subscriber_shortfall(needed) or bool(self._dead()), 30):
+                  'servo/command': 1 + rec, 'cpg/state': 1 + rec}
+        # the nodes whose clocks must follow /clock from the first sample: each flight node's (one
+        # for them all when composed: ComposedGraph.share_sim_clock) and the recorder's; named, as
+        # the observers' helpers subscribe too (sampled_clock.py) and would make up a count
+        clocks = ({'board_bridge'} if self.args.composed
+                  else {'board_bridge', 'estimator', 'attitude_controller', 'star_cpg'})
+        clocks |= {'_recorder_clock'} if rec else set()
+
+        def missing() -> list[str]:
+            return self.director.subscriber_shortfall(needed) + [
+                f'/clock ({n})' for n in self.director.clock_shortfall(clocks)]
+
+        if not _wait(lambda: not missing() or bool(self._dead()), 30):
             raise FlightError('the control loop did not form within 30 s; missing subscriptions: '
-                              + ', '.join(self.director.subscriber_shortfall(needed)), 1)
+                              + ', '.join(missing()), 1)
         self._check_alive()
         if 'recorder' in self.order:   # every topic in the bag from the first sample on
             flight_nodes = [n for n in self.order if n not in ('recorder', 'ground_station')]

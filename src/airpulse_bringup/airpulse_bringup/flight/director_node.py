@@ -121,6 +121,11 @@ def director_class():
             return [f'{topic} ({self.count_subscribers(topic)}/{n})' for topic, n in needed.items()
                     if self.count_subscribers(topic) < n]
 
+        def clock_shortfall(self, nodes: set[str]) -> list[str]:
+            """Of ``nodes``, those without a ``/clock`` subscription yet."""
+            have = {i.node_name for i in self.get_subscriptions_info_by_topic('/clock')}
+            return sorted(nodes - have)
+
         @property
         def status(self) -> ControllerStatus | None:
             return self.probe.status
