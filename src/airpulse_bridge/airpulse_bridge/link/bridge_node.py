@@ -73,7 +73,7 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.clock import JumpThreshold
+from rclpy.clock import Clock, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, Imu, MagneticField
@@ -241,7 +241,11 @@ class BoardBridge(Node):
                 self.destroy_timer(t)
         self._hb_timer = self.create_timer(self.p['heartbeat_period'], timer_callback(self._send_heartbeat))
         watch = min(0.05, self.p['connection_timeout'] / 4, self.p['status_period'])
-        self._watch_timer = self.create_timer(watch, timer_callback(self._watch))
+        # woken on the steady clock, judged on the node clock: under use_sim_time a board paused
+        # right after its first heartbeat (the director's arming pause) stops the sim clock, and a
+        # sim-time timer would never report it connected (docs/simulation.md, "Time")
+        self._watch_timer = self.create_timer(watch, timer_callback(self._watch),
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._diag_timer = self.create_timer(self.p['diagnostics_period'],
                                              timer_callback(self._publish_diagnostics))
 
