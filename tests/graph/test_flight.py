@@ -387,31 +387,37 @@ def test_recorder_has_every_flight_topic_before_arming(tmp_path):
     assert not mods[0].armed
 
 
-def test_disarm_from_another_node_ends_the_flight_naming_it(tmp_path):
-    """Attack: a foreign node calls the controller's arm(false) mid-flight. The disarm is accepted
-    (safe), and the flight director used to carry on flying the profile unaware."""
+def _arm_service_call_from_a_rogue(run, arm: bool):
+    """A node named ``rogue`` on the flight's domain calls the controller's ``arm`` service mid-flight;
+    (its response, the flight's exit code)."""
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     from std_srvs.srv import SetBool
 
-    bag = tmp_path / 'foreign-disarm'
-    run = Run(['sim', '--duration', '30', '--bag', str(bag), '--no-report'], tmp_path)
-    run.wait_for_line(FLYING, 90)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=run.domain_id)
     try:
         rogue = rclpy.create_node('rogue', context=context)
         client = rogue.create_client(SetBool, 'arm')
         assert client.wait_for_service(timeout_sec=10.0)
-        future = client.call_async(SetBool.Request(data=False))
-        from rclpy.executors import SingleThreadedExecutor
-
         ex = SingleThreadedExecutor(context=context)
         ex.add_node(rogue)
+        future = client.call_async(SetBool.Request(data=arm))
         ex.spin_until_future_complete(future, timeout_sec=5.0)
-        assert future.done() and future.result().success
-        code = run.wait(60)
+        assert future.done()
+        return future.result(), run.wait(60)
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def test_disarm_from_another_node_ends_the_flight_naming_it(tmp_path):
+    """Attack: a foreign node calls the controller's arm(false) mid-flight. The disarm is accepted
+    (safe), and the flight director used to carry on flying the profile unaware."""
+    bag = tmp_path / 'foreign-disarm'
+    run = Run(['sim', '--duration', '30', '--bag', str(bag), '--no-report'], tmp_path)
+    run.wait_for_line(FLYING, 90)
+    result, code = _arm_service_call_from_a_rogue(run, False)
+    assert result.success
     assert code == 6, run.output[-3000:]
     assert re.search(r'disarmed by .*/rogue', run.output), run.output[-3000:]
 
@@ -420,28 +426,10 @@ def test_arm_from_another_node_is_refused_and_named(tmp_path):
     """Attack: a foreign node arms the controller over its arm service mid-flight (arm(true) used to
     be accepted from anyone on the domain: with the director's own arming it would have re-armed a
     controller any node had disarmed). Refused, naming it; the director's flight goes on to the end."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from std_srvs.srv import SetBool
-
     bag = tmp_path / 'foreign-arm'
     run = Run(['sim', '--duration', '8', '--bag', str(bag), '--no-report'], tmp_path)
     run.wait_for_line(FLYING, 90)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=run.domain_id)
-    try:
-        rogue = rclpy.create_node('rogue', context=context)
-        client = rogue.create_client(SetBool, 'arm')
-        assert client.wait_for_service(timeout_sec=10.0)
-        ex = SingleThreadedExecutor(context=context)
-        ex.add_node(rogue)
-        future = client.call_async(SetBool.Request(data=True))
-        ex.spin_until_future_complete(future, timeout_sec=5.0)
-        assert future.done()
-        result = future.result()
-        code = run.wait(60)
-    finally:
-        rclpy.try_shutdown(context=context)
+    result, code = _arm_service_call_from_a_rogue(run, True)
     assert not result.success and 'flight_director' in result.message, result.message
     assert code == 0, run.output[-3000:]
     log = (tmp_path / 'foreign-arm.logs' / 'attitude_controller.log').read_text(errors='replace')
