@@ -33,8 +33,10 @@ def test_pick_domain_id_skips_a_domain_with_airpulse_nodes(ros_graph, monkeypatc
     busy = ros_graph.domain_id
     ros_graph.start('estimator')
     assert ros_graph.wait_for_node('estimator')
-    low, high = graph.domain_range()
-    free = busy - 1 if busy > low else busy + 1          # this run's range: no other run's graphs
+    # the next test's domain (conftest hands them out in turn, below the range's top): the previous
+    # one may still list the nodes of the graph that just ended there until their discovery lease ends
+    free = busy + 1
+    assert free <= graph.domain_range()[1]
     monkeypatch.setenv(graph.DOMAINS_VARIABLE, f'{min(busy, free)}-{max(busy, free)}')
     assert graph.airpulse_nodes_on(busy) == ['estimator']
     assert [graph.pick_domain_id() for _ in range(4)] == [free] * 4

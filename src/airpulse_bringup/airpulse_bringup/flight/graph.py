@@ -84,7 +84,9 @@ def domain_range(environ: dict | None = None) -> tuple[int, int]:
 
 #: node names of an AirPulse graph (its nodes and the flight director's)
 AIRPULSE_NODE_NAMES = frozenset(NODES) | {'flight_director', 'flight_director_probe'}
-DOMAIN_PROBE_S = 3.0        # node names follow endpoint discovery (1.5 and 2 s missed some when loaded)
+# a new participant learns a node's name within 0.1-0.2 s, or else at the next periodic participant
+# announcement, about 3 s on (measured on loopback: 0.12-0.83 s in 8 of 12 probes, 2.0-3.0 s in 4)
+DOMAIN_PROBE_S = 3.5
 
 
 def airpulse_nodes_on(domain_id: int, seconds: float = DOMAIN_PROBE_S) -> list[str]:
