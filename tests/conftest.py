@@ -55,6 +55,9 @@ def graph_env(domain_id: int, extra: dict | None = None) -> dict:
     """:func:`airpulse_bringup.flight.graph.graph_environment`, uncoloured logs, plus ``extra``."""
     env = graph_environment(domain_id)
     env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+    # each graph's domain is its own (allocate_domain_id): the 3.5 s busy-domain probe at every
+    # flight's start is skipped (tests/graph/test_domains.py runs it)
+    env.setdefault('AIRPULSE_DOMAIN_PROBE_S', '0')
     if extra:
         env.update(extra)
     return env

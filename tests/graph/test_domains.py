@@ -22,7 +22,8 @@ def test_run_folders_are_unique_within_one_second():
 def test_flight_refused_on_a_domain_that_has_airpulse_nodes(ros_graph, tmp_path):
     ros_graph.start('estimator')
     assert ros_graph.wait_for_node('estimator')
-    run = Run(['sim', '--duration', '5', '--no-record'], tmp_path, domain_id=ros_graph.domain_id)
+    run = Run(['sim', '--duration', '5', '--no-record'], tmp_path, domain_id=ros_graph.domain_id,
+              env={graph.PROBE_VARIABLE: str(graph.DOMAIN_PROBE_S)})   # graph_env skips the probe
     code = run.wait(60)
     assert code == EXIT_DOMAIN_BUSY, run.output[-2000:]
     assert f'ROS_DOMAIN_ID {ros_graph.domain_id} already has AirPulse nodes (estimator)' in run.output

@@ -44,7 +44,7 @@ class Run:
     """
 
     def __init__(self, args: list[str], tmp_path: Path, domain_id: int | None = None,
-                 prefix: tuple[str, ...] = ()):
+                 prefix: tuple[str, ...] = (), env: dict | None = None):
         if args[:1] == ['sim'] and '--speed' not in args and '--port' not in args:
             args = [*args, '--speed', 'max']
         self.domain_id = domain_id or allocate_domain_id()
@@ -52,7 +52,7 @@ class Run:
         self._log = open(self.log_path, 'wb')
         self.proc = subprocess.Popen(
             [*prefix, AIRPULSE, *args, *EXTRA_ARGS, '--domain-id', str(self.domain_id)], cwd=tmp_path,
-            env=graph_env(self.domain_id), stdout=self._log, stderr=subprocess.STDOUT,
+            env=graph_env(self.domain_id, env), stdout=self._log, stderr=subprocess.STDOUT,
             start_new_session=True)
 
     @property

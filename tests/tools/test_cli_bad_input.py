@@ -179,3 +179,17 @@ def test_import_csv_reports_rows_with_nan_or_inf_cells(log_text, tmp_path, capsy
     assert f'{hit} NaN/inf cells not imported (ax {hit})' in err
     assert f'{hit} IMU rows with one are not IMU samples' in err
     assert f'{1983 - hit} complete IMU rows' in out
+
+
+@pytest.mark.parametrize('variable, value', [('AIRPULSE_DOMAIN_PROBE_S', 'soon'),
+                                             ('AIRPULSE_DOMAIN_PROBE_S', '-1'),
+                                             ('AIRPULSE_DOMAIN_PROBE_S', 'nan'),
+                                             ('AIRPULSE_TEST_DOMAINS', '40')])
+def test_malformed_domain_variable_is_one_line_before_any_node(capsys, monkeypatch, variable, value):
+    """A malformed domain variable stops `airpulse sim` with one line naming it, exit 2, before a
+    node starts (it was a traceback from the domain picker)."""
+    monkeypatch.setenv(variable, value)
+    monkeypatch.delenv('AIRPULSE_DOMAIN_PROBE_S' if variable != 'AIRPULSE_DOMAIN_PROBE_S'
+                       else 'AIRPULSE_TEST_DOMAINS', raising=False)
+    assert airpulse(['sim', '--duration', '1', '--no-record']) == 2
+    one_line_error(capsys, variable, repr(value))

@@ -62,7 +62,11 @@ def fly_main(argv: list[str]) -> int:
 def fly_graph(args, simulated: bool, port: str | None) -> int:
     """Fly the graph; ``simulated`` selects config/sim.yaml, and starts a
     ``sim_board`` unless ``port`` names one already running."""
-    domain_id = flight_domain(args.domain_id, port)
+    try:
+        domain_id = flight_domain(args.domain_id, port)
+    except ValueError as exc:     # AIRPULSE_TEST_DOMAINS or AIRPULSE_DOMAIN_PROBE_S malformed
+        print(f'airpulse: {exc}', file=sys.stderr, flush=True)
+        return 2
     if domain_id is None:
         return EXIT_DOMAIN_BUSY
     os.environ.update(graph_environment(domain_id, discovery=args.discovery_range))

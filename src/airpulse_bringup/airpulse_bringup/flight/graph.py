@@ -87,10 +87,33 @@ AIRPULSE_NODE_NAMES = frozenset(NODES) | {'flight_director', 'flight_director_pr
 # a new participant learns a node's name within 0.1-0.2 s, or else at the next periodic participant
 # announcement, about 3 s on (measured on loopback: 0.12-0.83 s in 8 of 12 probes, 2.0-3.0 s in 4)
 DOMAIN_PROBE_S = 3.5
+#: seconds the probe listens instead (README "Running"); 0 skips it, for a domain the caller owns
+PROBE_VARIABLE = 'AIRPULSE_DOMAIN_PROBE_S'
 
 
-def airpulse_nodes_on(domain_id: int, seconds: float = DOMAIN_PROBE_S) -> list[str]:
-    """AirPulse node names already on ``domain_id`` (loopback discovery), from a short probe."""
+def domain_probe_seconds(environ: dict | None = None) -> float:
+    """How long :func:`airpulse_nodes_on` listens: ``AIRPULSE_DOMAIN_PROBE_S`` (0 to 30 s; 0: no probe,
+    the caller owns the domain, as a test harness handing each graph its own does), else
+    :data:`DOMAIN_PROBE_S`. ValueError naming the variable on anything else."""
+    text = (os.environ if environ is None else environ).get(PROBE_VARIABLE)
+    if not text:
+        return DOMAIN_PROBE_S
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = float('nan')
+    if not 0.0 <= seconds <= 30.0:
+        raise ValueError(f'{PROBE_VARIABLE}={text!r}: expected seconds in [0, 30] (0: no probe)')
+    return seconds
+
+
+def airpulse_nodes_on(domain_id: int, seconds: float | None = None) -> list[str]:
+    """AirPulse node names already on ``domain_id`` (loopback discovery), from a probe of ``seconds``
+    (default :func:`domain_probe_seconds`; none at 0)."""
+    if seconds is None:
+        seconds = domain_probe_seconds()
+    if seconds <= 0.0:
+        return []
     import rclpy
 
     previous = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
