@@ -247,3 +247,36 @@ def test_a_resume_asked_just_before_the_pause_ends_that_pause(ros_graph):
     assert g.stop(proc) in (0, -2)
     out = g.output(proc)
     assert 'paused at 0.500 s' in out and 'running from 0.500 s' in out, out[-2000:]
+
+
+def test_start_waits_for_the_named_clock_subscriptions(ros_graph):
+    """The first sim/unpause is refused, naming them, until every node of ``start_clock_nodes`` has a
+    /clock subscription that sim_board itself sees: a node the director had seen subscribe, but whose
+    subscription this publisher had not matched yet, stood at time 0 through the first samples."""
+    from rosgraph_msgs.msg import Clock
+    from std_srvs.srv import Trigger
+
+    g = ros_graph
+    port = free_port()
+    proc = g.start('sim_board', '-p', f'listen:=tcp://127.0.0.1:{port}', '-p', 'publish_clock:=true',
+                   '-p', 'start_paused:=true', '-p', 'start_clock_nodes:=late_clock_node, test_probe')
+    host, sock = _tcp_host(port, time.monotonic() + 20.0)
+    cli = g.node.create_client(Trigger, '/sim/unpause')
+    assert cli.wait_for_service(timeout_sec=10.0)
+
+    def ask() -> Trigger.Response:
+        fut = cli.call_async(Trigger.Request())
+        assert g.spin_until(lambda: (host.pump(), fut.done())[1], 10.0)
+        return fut.result()
+    try:
+        assert g.spin_until(lambda: 'no host' not in ask().message, 10.0)
+        reply = ask()
+        assert not reply.success and reply.message.endswith('of late_clock_node, test_probe'), reply.message
+        g.node.create_subscription(Clock, '/clock', lambda _m: None, 1)
+        assert g.spin_until(lambda: ask().message.endswith('of late_clock_node'), 10.0), ask().message
+        late = g.create_node('late_clock_node')
+        late.create_subscription(Clock, '/clock', lambda _m: None, 1)
+        assert g.spin_until(lambda: ask().success, 10.0), g.output(proc)
+    finally:
+        sock.close()
+    assert g.stop(proc) in (0, -2)

@@ -142,6 +142,9 @@ PARAMS = [
           'use_sim_time graphs); strict lockstep armed or not', read_only=True),
     Param('start_paused', False, 'publish_clock: the physics waits at time 0 for the sim/unpause service',
           read_only=True),
+    Param('start_clock_nodes', '', 'start_paused: the first sim/unpause is refused until each of these nodes '
+          '(comma-separated names) has a /clock subscription this node sees, so its clock gets the first '
+          '/clock (the flight director sets it; docs/simulation.md, "Time")'),
     Param('pause_at_s', -1.0, 'publish_clock: pause the physics at this time [s] until sim/unpause '
           '(negative: never)', low=-1.0, high=1.0e6),
     Param('chunk_ms', 2.0, 'simulation chunk between link I/O [simulated ms]', low=1.0, high=20.0,
@@ -262,6 +265,16 @@ class SimBoardNode(Node):
         if getattr(self.link, 'client', True) is None:
             response.success, response.message = False, 'no host connected'
             return response
+        if self.fw.physics_time == 0.0:
+            # a node whose /clock subscription another node (the director) has discovered may not be
+            # matched to this publisher yet: its clock would stand at 0 through the first samples
+            wanted = {n.strip() for n in str(self.get_parameter('start_clock_nodes').value).split(',')}
+            have = {i.node_name for i in self.get_subscriptions_info_by_topic('/clock')}
+            waiting = sorted(wanted - have - {''})
+            if waiting:
+                response.success = False
+                response.message = 'waiting for the /clock subscriptions of ' + ', '.join(waiting)
+                return response
         with self._lock:
             was = self.paused
             self._unpause.set()

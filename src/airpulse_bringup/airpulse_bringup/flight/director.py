@@ -307,8 +307,14 @@ class Flight:
             _wait(lambda: not self.director.unrecorded_topics(flight_nodes) or bool(self._dead()),
                   RECORDER_WAIT_S)
         pause_at = self.director.board_pause_at()
+        # and until sim_board itself sees those /clock subscriptions (matched to its publisher): the
+        # director's discovery of them is no proof, and a bridge whose clock stood at 0 through the
+        # first second of physics judged the board lost on the first /clock it got
+        if not self.director.set_board_parameter('start_clock_nodes', ','.join(sorted(clocks))):
+            print('airpulse: warning: sim_board has no start_clock_nodes parameter: starting without '
+                  'waiting for its /clock to reach every node', file=sys.stderr, flush=True)
         deadline = time.monotonic() + 15.0
-        while True:   # refused until the bridge has connected to the board
+        while True:   # refused until the bridge has connected to the board and /clock reaches them
             self._check_alive()
             ok, message = self.director.unpause()
             if ok or time.monotonic() > deadline:

@@ -22,7 +22,7 @@ UNPAUSE_SERVICE = 'sim/unpause'
 
 def director_class():
     """The flight director node (imports rclpy lazily: ``airpulse --help`` stays fast)."""
-    from rcl_interfaces.srv import GetParameters
+    from rcl_interfaces.srv import GetParameters, SetParameters
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
@@ -86,6 +86,7 @@ def director_class():
             self.arming = ArmClient(self)
             self.unpause_client = self.create_client(Trigger, UNPAUSE_SERVICE)
             self.board_params_client = self.create_client(GetParameters, '/sim_board/get_parameters')
+            self.board_set_params_client = self.create_client(SetParameters, '/sim_board/set_parameters')
             # the sim clock read from the newest /clock when the flight looks at it, not set by a
             # callback per /clock (one per IMU period)
             self.sim_clock = SampledSimClock(self)
@@ -101,6 +102,16 @@ def director_class():
             future = client.call_async(request)
             future.add_done_callback(lambda _: done.set())
             return future.result() if done.wait(timeout) else None
+
+        def set_board_parameter(self, name: str, value: str, timeout: float = 5.0) -> bool:
+            """Set ``sim_board``'s string parameter ``name``; False if not done."""
+            from rcl_interfaces.msg import Parameter as ParameterMsg
+            from rcl_interfaces.msg import ParameterType, ParameterValue
+
+            request = SetParameters.Request(parameters=[ParameterMsg(
+                name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))])
+            result = self._call(self.board_set_params_client, request, timeout)
+            return result is not None and all(r.successful for r in result.results)
 
         def unpause(self, timeout: float = 5.0) -> tuple[bool, str]:
             result = self._call(self.unpause_client, Trigger.Request(), timeout)
