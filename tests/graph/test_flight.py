@@ -560,14 +560,20 @@ def _identified_poles(tmp_path: Path, bag: Path) -> list[complex]:
 def test_identify_gives_the_same_model_at_speed_1_and_max(tmp_path):
     """A default 20 s flight (the Fig. 5F pitch steps) at --speed 1 and at --speed max: `airpulse
     identify` on the two bags finds the same model, every pole within 2 % (on sim time the bag's
-    time base is the physics, whatever the wall clock did)."""
+    time base is the physics, whatever the wall clock did). The two fly at once, each on its own
+    domain: the max-speed flight takes the CPU the real-time one leaves idle."""
+    runs = {speed: Run(['sim', '--duration', '20', '--bag', str(tmp_path / f'speed-{speed}'), '--no-report',
+                        '--no-live', '--speed', speed], tmp_path) for speed in ('1', 'max')}
     poles = {}
-    for speed in ('1', 'max'):
-        bag = tmp_path / f'speed-{speed}'
-        run = Run(['sim', '--duration', '20', '--bag', str(bag), '--no-report', '--no-live',
-                   '--speed', speed], tmp_path)
-        assert run.wait(240) == 0, run.output[-4000:]
-        poles[speed] = _identified_poles(tmp_path, bag)
+    try:
+        for speed, run in runs.items():
+            assert run.wait(240) == 0, run.output[-4000:]
+            poles[speed] = _identified_poles(tmp_path, tmp_path / f'speed-{speed}')
+    finally:
+        for run in runs.values():
+            if run.proc.poll() is None:      # the other flight, after a failure
+                os.killpg(run.proc.pid, signal.SIGKILL)
+                run.proc.wait()
     print('poles at --speed 1:', poles['1'], '\npoles at --speed max:', poles['max'])
     assert len(poles['1']) == len(poles['max']) >= 2
     for a, b in zip(poles['1'], poles['max'], strict=True):
