@@ -91,7 +91,7 @@ def node_processes(marker: str, names: tuple[str, ...] = NODE_COLUMNS) -> dict[s
             continue
         if not any(marker in a for a in argv):
             continue
-        executables = [Path(a).name for a in argv[:3]]
+        executables = [Path(a).name for a in argv[:4]]   # a relay: python -m MODULE EXE
         for name in names:
             if name in executables:
                 found[name] = int(entry)

@@ -12,8 +12,18 @@ wall time per process (>= 2.5x), <= 5 s composed (>= 4x). The flights are the
 default ``airpulse sim`` (recorder and live view on). A second table gives
 the CPU time [ms] per IMU frame of every process over the armed flight (all
 its threads, ``/proc/PID/task/*/schedstat``): where the lockstep frame's time
-goes. The machine's load average is printed with the table: the benchmark
-shares the CPU with it.
+goes, the main thread (a node's executor: callbacks, rclpy's take and publish)
+beside the whole process (with the middleware's threads). The machine's load
+average is printed with the table: the benchmark shares the CPU with it.
+
+The ``relay floor`` rows fly the same graph with the flight nodes replaced by
+relays that do no work (:mod:`airpulse_bringup.benches.relay_floor`: the same
+processes, topics, message types, QoS, executors, timers and ``/clock``, a
+pre-built message published on each output as soon as the input arrives): the
+speed the topology itself allows on rclpy and the middleware, measured in the
+same run. A target above its floor row is out of reach of the node code.
+``--no-observers`` flies every row without the recorder and the live view (the
+bare control loop).
 """
 
 from __future__ import annotations
@@ -54,17 +64,21 @@ def plant_alone(duration: float) -> tuple[float, float]:
     return wall, fw.physics_time / wall
 
 
-def fly(duration: float, composed: bool, domain_id: int, workdir: Path) -> dict:
-    """One ``airpulse sim --speed max`` (recording, live view on: the default flight): its flight wall
+def fly(duration: float, composed: bool, domain_id: int, workdir: Path, relay_floor: bool = False,
+        observers: bool = True) -> dict:
+    """One ``airpulse sim --speed max`` (recording, live view on: the default flight; ``observers``
+    False: neither), of the real flight nodes or (``relay_floor``) their relays: its flight wall
     time [s], achieved speed, whole-run wall time [s] and the CPU [ms] per IMU frame of each process
-    over the armed flight (``cpu``: {process: ms}; ``airpulse`` is the director, composed the host)."""
+    over the armed flight (``cpu``: {process: (all threads, main thread) ms}; ``airpulse`` is the
+    director, composed the host)."""
     from airpulse_bringup.benches.latency import node_processes, process_cpu_ns
     from airpulse_bringup.flight.graph import NODES
 
     exe = str(Path(sys.executable).parent / 'airpulse')
-    bag = workdir / ('composed' if composed else 'process')
+    bag = workdir / (('composed' if composed else 'process') + ('-relay' if relay_floor else ''))
     cmd = [exe, 'sim', '--speed', 'max', '--duration', str(duration), '--no-report', '--bag', str(bag),
-           '--domain-id', str(domain_id)] + (['--composed'] if composed else [])
+           '--domain-id', str(domain_id)] + (['--composed'] if composed else []) \
+        + (['--relay-floor'] if relay_floor else []) + ([] if observers else ['--no-record', '--no-live'])
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=workdir)
     lines: list[str] = []
@@ -76,7 +90,7 @@ def fly(duration: float, composed: bool, domain_id: int, workdir: Path) -> dict:
             if line.startswith(('armed (', 'disarmed after')):
                 if not pids:
                     pids = node_processes(f'{bag}.logs', tuple(NODES)) | {'airpulse': proc.pid}
-                snapshots.append({k: process_cpu_ns(v)[0] for k, v in pids.items()})
+                snapshots.append({k: process_cpu_ns(v) for k, v in pids.items()})
         proc.wait(timeout=300 + 10 * duration)
     finally:
         if proc.poll() is None:
@@ -91,8 +105,17 @@ def fly(duration: float, composed: bool, domain_id: int, workdir: Path) -> dict:
     cpu = {}
     if len(snapshots) == 2:
         a, b = snapshots
-        cpu = {k: (b[k] - a[k]) / 1e6 / frames for k in b if b[k] >= a[k] > 0}
+        cpu = {k: tuple((b[k][i] - a[k][i]) / 1e6 / frames for i in (0, 1))
+               for k in b if b[k][0] >= a[k][0] > 0}
     return {'wall': float(m.group(3)), 'speed': float(m.group(1)), 'total': total, 'cpu': cpu}
+
+
+RUNS = (  # (label, composed, relay floor)
+    ('per-process', False, False),
+    ('per-process, relay floor', False, True),
+    ('composed', True, False),
+    ('composed, relay floor', True, True),
+)
 
 
 def main(argv: list[str]) -> int:
@@ -100,6 +123,11 @@ def main(argv: list[str]) -> int:
     p.add_argument('--duration', type=float, default=20.0, help='sim seconds per flight (20)')
     p.add_argument('--domain-id', type=int, default=None,
                    help='ROS_DOMAIN_ID of the flights (default: random)')
+    p.add_argument('--no-floor', action='store_true', help='skip the relay floor rows')
+    p.add_argument('--no-observers', action='store_true',
+                   help='fly without the recorder and the live view (the bare control loop)')
+    p.add_argument('--models', choices=('both', 'per-process', 'composed'), default='both',
+                   help='process models to fly (both)')
     args = p.parse_args(argv)
     from airpulse_bringup.flight.graph import pick_domain_id
 
@@ -108,30 +136,42 @@ def main(argv: list[str]) -> int:
     rows = []
     wall, speed = plant_alone(args.duration)
     rows.append(('plant alone (firmware + plant, lockstep)', wall, speed, None, None))
-    cpu: dict[str, dict[str, float]] = {}
+    runs = [r for r in RUNS if not (args.no_floor and r[2])
+            and args.models in ('both', 'composed' if r[1] else 'per-process')]
+    cpu: dict[str, dict[str, tuple[float, float]]] = {}
     with tempfile.TemporaryDirectory(prefix='airpulse-sim-speed-') as tmp:
-        for name, composed in (('per-process', False), ('composed', True)):
-            run = fly(args.duration, composed, domain, Path(tmp))
+        for name, composed, relay in runs:
+            run = fly(args.duration, composed, domain, Path(tmp), relay_floor=relay,
+                      observers=not args.no_observers)
+            target = TARGETS['composed' if composed else 'per-process']
             rows.append((f'airpulse sim --speed max, {name}', run['wall'], run['speed'], run['total'],
-                         TARGETS[name]))
+                         target))
             cpu[name] = run['cpu']
-    print(f'{args.duration:g} s of sim time per run (recorder and live view on); load average {load0:.2f} '
+    observers = 'no recorder, no live view' if args.no_observers else 'recorder and live view on'
+    print(f'{args.duration:g} s of sim time per run ({observers}); load average {load0:.2f} '
           f'at the start, {os.getloadavg()[0]:.2f} at the end, {os.cpu_count()} CPUs')
-    print(f'{"run":<44} {"flight wall [s]":>15} {"speed [x]":>10} {"whole run [s]":>14} {"target":>14}')
-    status = 0
+    print(f'{"run":<56} {"flight wall [s]":>15} {"speed [x]":>10} {"whole run [s]":>14} {"target":>14}')
     for name, wall, speed, total, target in rows:
         tgt = '' if target is None else f'>= {target:g}x ({args.duration / target:.0f} s)'
         whole = '' if total is None else f'{total:.1f}'
-        print(f'{name:<44} {wall:>15.2f} {speed:>10.2f} {whole:>14} {tgt:>14}')
+        print(f'{name:<56} {wall:>15.2f} {speed:>10.2f} {whole:>14} {tgt:>14}')
     plant_ms = rows[0][1] * 1e3 / (args.duration * IMU_RATE_HZ)
-    print(f'\nCPU per IMU frame over the armed flight [ms] (plant alone: {plant_ms:.3f})')
+    print(f'\nCPU per IMU frame over the armed flight [ms], main thread / whole process '
+          f'(plant alone: {plant_ms:.3f})')
     names = list(dict.fromkeys(k for c in cpu.values() for k in c))
-    print(f'{"process":<44} ' + ' '.join(f'{m:>14}' for m in cpu))
+    width = max(16, *(len(m) for m in cpu)) if cpu else 16
+    print(f'{"process":<40} ' + ' '.join(f'{m:>{width}}' for m in cpu))
     for k in names + ['total']:
         label = {'airpulse': 'airpulse (director; composed: the host)'}.get(k, k)
-        cells = [c.get(k) if k != 'total' else (sum(c.values()) if c else None) for c in cpu.values()]
-        print(f'{label:<44} ' + ' '.join(f'{"" if v is None else f"{v:.3f}":>14}' for v in cells))
-    return status
+        cells = []
+        for c in cpu.values():
+            if k == 'total':
+                v = (sum(x[0] for x in c.values()), sum(x[1] for x in c.values())) if c else None
+            else:
+                v = c.get(k)
+            cells.append('' if v is None else f'{v[1]:.3f} / {v[0]:.3f}')
+        print(f'{label:<40} ' + ' '.join(f'{x:>{width}}' for x in cells))
+    return 0
 
 
 if __name__ == '__main__':

@@ -112,7 +112,8 @@ class Flight:
                                                 self.discovery)
                 node = self.board_graph.start('sim_board')
                 print(f'  started sim_board (pid {node.proc.pid})', flush=True)
-            self.graph = ComposedGraph(self.domain_id, self.params_files, self.discovery)
+            self.graph = ComposedGraph(self.domain_id, self.params_files, self.discovery,
+                                       relay_floor=getattr(self.args, 'relay_floor', False))
             for exe in self.order:
                 if exe != 'sim_board':
                     self.graph.start(exe)
@@ -120,7 +121,8 @@ class Flight:
             self.graph.add_node(self.director)
             self.graph.spin_in_background()
         else:
-            self.graph = ProcessGraph(self.run_dir, self.domain_id, self.params_files, self.discovery)
+            self.graph = ProcessGraph(self.run_dir, self.domain_id, self.params_files, self.discovery,
+                                      relay_floor=getattr(self.args, 'relay_floor', False))
             for exe in self.order:
                 node = self.graph.start(exe)
                 print(f'  started {exe} (pid {node.proc.pid})', flush=True)

@@ -208,6 +208,16 @@ def node_class(exe: str):
     return classes[0]
 
 
+# the relay floor (airpulse sim --relay-floor): these flight nodes replaced by relays that do no work
+RELAY_MODULE = 'airpulse_bringup.benches.relay_floor'
+RELAY_NODES = ('board_bridge', 'estimator', 'attitude_controller', 'star_cpg')
+
+
+def relay_class(exe: str):
+    """The relay node class standing for flight node ``exe`` (:mod:`airpulse_bringup.benches.relay_floor`)."""
+    return importlib.import_module(RELAY_MODULE).RELAYS[exe]
+
+
 def write_overrides(path: Path, overrides: dict[str, dict]) -> Path:
     """A params file with ``overrides[node_name] = {param: value}``."""
     data = {name: {'ros__parameters': params} for name, params in overrides.items() if params}
@@ -226,15 +236,20 @@ class NodeProcess:
 class ProcessGraph:
     """Each node its own process, as ``ros2 run`` starts it."""
 
-    def __init__(self, run_dir: Path, domain_id: int, params_files: list[Path], discovery: str = 'LOCALHOST'):
+    def __init__(self, run_dir: Path, domain_id: int, params_files: list[Path], discovery: str = 'LOCALHOST',
+                 relay_floor: bool = False):
         self.run_dir = run_dir
+        self.relay_floor = relay_floor   # the flight nodes' relays (airpulse_bringup.benches.relay_floor)
         self.domain_id = domain_id
         self.params_files = params_files
         self.env = graph_environment(domain_id, discovery=discovery)
         self.nodes: dict[str, NodeProcess] = {}
 
     def start(self, exe: str, extra_ros_args: tuple[str, ...] = ()) -> NodeProcess:
-        cmd = [str(executable_path(exe)), '--ros-args']
+        if self.relay_floor and exe in RELAY_NODES:
+            cmd = [sys.executable, '-m', RELAY_MODULE, exe, '--ros-args']
+        else:
+            cmd = [str(executable_path(exe)), '--ros-args']
         for f in self.params_files:
             cmd += ['--params-file', str(f)]
         cmd += list(extra_ros_args)
@@ -318,10 +333,12 @@ class ComposedGraph:
     """All nodes in this process: the flight path on one ``EventsExecutor`` thread,
     the raw-subscription tools (recorder, ground station) on a second executor."""
 
-    def __init__(self, domain_id: int, params_files: list[Path], discovery: str = 'LOCALHOST'):
+    def __init__(self, domain_id: int, params_files: list[Path], discovery: str = 'LOCALHOST',
+                 relay_floor: bool = False):
         import rclpy
         from rclpy.experimental import EventsExecutor
 
+        self.relay_floor = relay_floor   # the flight nodes' relays (airpulse_bringup.benches.relay_floor)
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = graph_environment(domain_id, discovery=discovery)[
             'ROS_AUTOMATIC_DISCOVERY_RANGE']
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)
@@ -341,7 +358,8 @@ class ComposedGraph:
 
     def start(self, exe: str) -> object:
         # Every AirPulse Node subclass forwards **kwargs to rclpy's Node.
-        node = node_class(exe)(context=self.context)
+        cls = relay_class(exe) if self.relay_floor and exe in RELAY_NODES else node_class(exe)
+        node = cls(context=self.context)
         self.nodes[exe] = node
         (self.tools_executor if exe in RAW_SUBSCRIBERS else self.executor).add_node(node)
         return node

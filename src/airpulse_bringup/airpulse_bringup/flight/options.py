@@ -77,6 +77,9 @@ def sim_parser() -> argparse.ArgumentParser:
     p.add_argument('--reference-from', type=Path, default=None, metavar='LOG',
                    help="fly the pitch reference of a real flight (legacy CSV or bag), released at the "
                         "log's initial attitude; channel and gains by --channel/--set (flight/replay.py)")
+    p.add_argument('--relay-floor', action='store_true',
+                   help='benchmark floor: the flight nodes replaced by relays that publish fixed messages on '
+                        'the same topics, the wings at neutral (airpulse_bringup/benches/relay_floor.py)')
     add_common(p)
     return p
 
