@@ -24,7 +24,10 @@ sections: SCHED_FIFO, locked memory, frozen GC; airpulse_ros/realtime.py) and wi
 CPU each node process spends per IMU frame in the armed window (all its threads:
 callbacks, rclpy and the middleware; ``/proc/PID/task/*/schedstat``), the composed
 model's host process as a whole. ``--json FILE`` writes the latency table, one
-object per row.
+object per row. ``--relay-floor`` runs each case a second time with the flight nodes replaced by
+relays that do no work (:mod:`airpulse_bringup.benches.relay_floor`: the same processes, topics,
+QoS, executors and timers): the latency and CPU the topology itself costs on rclpy and the
+middleware, in the same run.
 
 Targets (README, "Benchmarks"): per process p99 <= 3 ms at 100 Hz with no loss and at
 1 kHz with loss <= 0.1 %; composed p99 <= 2 ms with no loss at both rates; each
@@ -56,6 +59,7 @@ TARGETS = {  # (model, rate) of the slaved cases -> (p99 ms, loss %)
     ('process', 1000): (3.0, 0.1), ('composed', 1000): (2.0, 0.0),
 }
 FLOOR_PRIORITY = 48   # the bridge reader's default: the floor of the highest thread of the chain
+RELAY_SUFFIX = ', relay floor'   # a case flown on the relay floor (airpulse_bringup.benches.relay_floor)
 NODE_COLUMNS = ('sim_board', 'board_bridge', 'estimator', 'attitude_controller', 'star_cpg')
 
 
@@ -151,16 +155,19 @@ class CpuSampler:
 
 
 def measure(composed: bool, imu_rate: int, cpg_mode: str, realtime: bool, duration: float,
-            work: Path, domain_id: int | None = None, sets: tuple[str, ...] = ()) -> dict:
+            work: Path, domain_id: int | None = None, sets: tuple[str, ...] = (),
+            relay_floor: bool = False) -> dict:
     from airpulse_bringup.flight.commands import fly_graph
     from airpulse_bringup.flight.options import sim_parser
 
     model = 'composed' if composed else 'process'
-    stem = f'latency-{model}-{imu_rate}-{cpg_mode}-{"rt" if realtime else "normal"}'
+    stem = f'latency-{model}-{imu_rate}-{cpg_mode}-{"rt" if realtime else "normal"}' + (
+        '-relay' if relay_floor else '')
     log = work / f'{stem}.csv'
     bag = work / f'bag-{stem}'
     argv = ['--duration', str(duration), '--bag', str(bag), '--no-record', '--no-report', '--no-live',
             *(['--composed'] if composed else []), *(['--no-realtime'] if not realtime else []),
+            *(['--relay-floor'] if relay_floor else []),
             *(['--domain-id', str(domain_id)] if domain_id is not None else [])]
     for item in ('sim_board.lockstep=false',  # a free-running board, as the real one
                  # on the wall clock, as the real board's graph (no /clock, no use_sim_time)
@@ -287,7 +294,8 @@ def rows_json(results, floors) -> list[dict]:
                      'p50_ms': f.get('p50'), 'p99_ms': f.get('p99'), 'max_ms': f.get('max'),
                      'loss_pct': None, **({'error': f['error']} if 'error' in f else {})})
     for model, rate, mode, realtime, r in results:
-        row = {'model': model, 'imu_rate_hz': rate, 'cpg_mode': mode, 'realtime': realtime}
+        row = {'model': model.removesuffix(RELAY_SUFFIX), 'imu_rate_hz': rate, 'cpg_mode': mode,
+               'realtime': realtime, 'relay_floor': model.endswith(RELAY_SUFFIX)}
         if 'error' in r:
             row.update(p50_ms=None, p99_ms=None, max_ms=None, loss_pct=None, error=r['error'])
         else:
@@ -315,6 +323,9 @@ def main(argv: list[str]) -> int:
     p.add_argument('--set', action='append', default=[], metavar='NODE.PARAM=VALUE',
                    help='one more parameter override for every case (as airpulse sim --set)')
     p.add_argument('--floor-seconds', type=float, default=5.0, help='seconds of each floor row (5)')
+    p.add_argument('--relay-floor', action='store_true',
+                   help='run each case a second time on the relay floor (airpulse sim --relay-floor: the '
+                        'flight nodes replaced by relays that do no work)')
     p.add_argument('--json', type=Path, default=None, metavar='FILE', help='also write the table as JSON')
     args = p.parse_args(argv)
     cases = CASES if args.cases == 'all' else [CASES[int(i)] for i in args.cases.split(',')]
@@ -328,10 +339,11 @@ def main(argv: list[str]) -> int:
     results = []
     with tempfile.TemporaryDirectory(prefix='airpulse-latency-') as tmp:
         for model, rate, mode in cases:
-            for realtime in modes:
-                r = measure(model == 'composed', rate, mode, realtime, args.duration, Path(tmp),
-                            args.domain_id, tuple(args.set))
-                results.append((model, rate, mode, realtime, r))
+            for relay in (False, True) if args.relay_floor else (False,):
+                for realtime in modes:
+                    r = measure(model == 'composed', rate, mode, realtime, args.duration, Path(tmp),
+                                args.domain_id, tuple(args.set), relay_floor=relay)
+                    results.append((f'{model}, relay floor' if relay else model, rate, mode, realtime, r))
     floors.append((True, machine_baseline(fs, priority=FLOOR_PRIORITY)))   # after: the load may have moved
     floors.append((False, machine_baseline(fs)))
     floor_p99 = {}
@@ -358,8 +370,8 @@ def main(argv: list[str]) -> int:
         if realtime and r.get('realtime') is False:
             sched = 'realtime refused'
         target = ''
-        if mode == 'slaved' and (model, rate) in TARGETS:
-            p99_max, loss_max = TARGETS[model, rate]
+        if mode == 'slaved' and (model.removesuffix(RELAY_SUFFIX), rate) in TARGETS:
+            p99_max, loss_max = TARGETS[model.removesuffix(RELAY_SUFFIX), rate]
             target = f'p99 <= {p99_max:g} ms, loss <= {loss_max:g} %'
             if 'error' not in r:
                 ok = r['p99'] <= p99_max and 100 * r['loss'] <= loss_max

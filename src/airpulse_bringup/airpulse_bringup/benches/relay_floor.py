@@ -148,8 +148,9 @@ class RelayController(AttitudeControllerNode):
 
 class RelayCpg(StarCpgNode):
     """``star_cpg``: ``control/modulation`` in, a pre-built ``cpg/state`` and ``servo/command``
-    (neutral pulses, the modulation's source stamp, the next sequence number) out; the timer's
-    fallback stepping is emptied."""
+    (neutral pulses, the modulation's source stamp, the next sequence number) out: at once in the
+    slaved mode, at the servo timer's next tick in the timer mode. The timer's fallback stepping is
+    emptied."""
 
     def __init__(self, **kwargs):
         self._relay_state = CpgState()
@@ -157,9 +158,20 @@ class RelayCpg(StarCpgNode):
         self._relay_cmd = ServoCommand()
         self._relay_cmd.header.frame_id = 'base_link'
         self._relay_cmd.pulse_us = list(NEUTRAL_US)
+        self._relay_last = None
         super().__init__(**kwargs)
 
     def _on_modulation(self, msg, gid=None) -> None:
+        if self.mode == 'slaved':
+            self._relay_publish(msg)
+        else:
+            self._relay_last = msg
+
+    def _on_timer(self) -> None:
+        if self.mode == 'timer' and self._relay_last is not None:
+            self._relay_publish(self._relay_last)
+
+    def _relay_publish(self, msg) -> None:
         stamp = msg.header.stamp
         armed = bool(msg.armed)
         s = self._relay_state
@@ -173,9 +185,6 @@ class RelayCpg(StarCpgNode):
         cmd.armed = armed
         self.state_pub.publish(s)
         self.servo_pub.publish(cmd)
-
-    def _on_timer(self) -> None:
-        pass
 
 
 #: executable -> relay node class (the other nodes of the graph stay the real ones)
