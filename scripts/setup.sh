@@ -24,7 +24,9 @@ h=$(hash_of requirements.txt)
 if ! stamp_ok requirements "$h"; then
   echo "setup: installing pinned Python packages (requirements.txt)"
   "$VENV/bin/python" -m pip install --quiet --upgrade pip==26.3
-  "$VENV/bin/python" -m pip install --quiet -r requirements.txt
+  # --no-compile: Python compiles what is imported on first use; byte-compiling every installed file
+  # up front took 48 s of a 65 s install, for modules most runs never import
+  "$VENV/bin/python" -m pip install --quiet --no-compile -r requirements.txt
   stamp_set requirements "$h"
 fi
 
