@@ -528,12 +528,19 @@ def _assert_same(a, b, name: str) -> None:
         assert not diff, f'{name}: {what} differs from {diff[0]}: {x[diff[0]]} vs {y[diff[0]]}'
 
 
-def test_seeded_flight_is_deterministic_at_any_speed(tmp_path):
+@pytest.fixture(scope='module')
+def seeded_process_max(tmp_path_factory):
+    """The seeded 10 s flight, one process per node, at --speed max: the reference both determinism
+    tests compare with (flown once)."""
+    return _fly_seeded(tmp_path_factory.mktemp('seeded'), 'process-max', ['--speed', 'max'])
+
+
+def test_seeded_flight_is_deterministic_at_any_speed(tmp_path, seeded_process_max):
     """The same seeded 10 s flight twice, one process per node, at --speed max and at --speed 3: the
     same servo/command pulses bit for bit and the same attitude values. Armed in the board's pause
     (1 s of sim time), compared up to 1 + 10 s minus the few periods the disarming (a service call at
     the end) may move (docs/simulation.md, Determinism)."""
-    first = _fly_seeded(tmp_path, 'process-max', ['--speed', 'max'])
+    first = seeded_process_max
     servo = list(first[0].values())
     armed = [s for s in servo if s[1]]
     assert len(servo) >= 1080 and len(armed) >= 990, (len(servo), len(armed))   # one command per sample
@@ -541,8 +548,8 @@ def test_seeded_flight_is_deterministic_at_any_speed(tmp_path):
     _assert_same(first, _fly_seeded(tmp_path, 'process-x3', ['--speed', '3']), 'process-x3')
 
 
-def test_seeded_flight_is_the_same_in_the_composed_model(tmp_path):
-    _assert_same(_fly_seeded(tmp_path, 'process', ['--speed', 'max']),
+def test_seeded_flight_is_the_same_in_the_composed_model(tmp_path, seeded_process_max):
+    _assert_same(seeded_process_max,
                  _fly_seeded(tmp_path, 'composed', ['--speed', 'max', '--composed']), 'composed')
 
 
