@@ -63,23 +63,27 @@ RELAY_SUFFIX = ', relay floor'   # a case flown on the relay floor (airpulse_bri
 NODE_COLUMNS = ('sim_board', 'board_bridge', 'estimator', 'attitude_controller', 'star_cpg')
 
 
+def thread_cpu_ns(pid: int) -> dict[str, int]:
+    """{thread id: CPU time [ns]} of process ``pid`` (``/proc/PID/task/*/schedstat``); empty if gone."""
+    out = {}
+    try:
+        tids = os.listdir(f'/proc/{pid}/task')
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f'/proc/{pid}/task/{tid}/schedstat') as f:
+                out[tid] = int(f.read().split()[0])
+        except (OSError, ValueError, IndexError):
+            continue
+    return out
+
+
 def process_cpu_ns(pid: int) -> tuple[int, int]:
     """(every thread, the main thread) CPU time [ns] of process ``pid`` from
     ``/proc/PID/task/*/schedstat``; zeros for a process that is gone."""
-    total = main = 0
-    try:
-        for tid in os.listdir(f'/proc/{pid}/task'):
-            try:
-                with open(f'/proc/{pid}/task/{tid}/schedstat') as f:
-                    ns = int(f.read().split()[0])
-            except (OSError, ValueError, IndexError):
-                continue
-            total += ns
-            if tid == str(pid):
-                main = ns
-    except OSError:
-        pass
-    return total, main
+    threads = thread_cpu_ns(pid)
+    return sum(threads.values()), threads.get(str(pid), 0)
 
 
 def node_processes(marker: str, names: tuple[str, ...] = NODE_COLUMNS) -> dict[str, int]:

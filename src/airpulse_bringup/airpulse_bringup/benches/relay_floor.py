@@ -105,11 +105,13 @@ class RelayEstimator(EstimatorNode):
 
 class RelayController(AttitudeControllerNode):
     """``attitude_controller``: ``attitude`` in, a pre-built ``control/modulation`` and
-    ``control/status`` out with the estimate's stamp. Arms on the director's request at once (no
-    fresh-estimate count), disarms on any; the timer's supervision is emptied."""
+    ``control/status`` out with the estimate's stamp. Arms on the director's request once it has
+    relayed ``arm_fresh_estimates`` estimates (the real one needs that many fresh ones; no other
+    check), disarms on any; the timer's supervision is emptied."""
 
     def __init__(self, **kwargs):
         self._relay_armed = False
+        self._relayed = 0
         self._relay_mod = Modulation()
         self._relay_mod.header.frame_id = 'base_link'
         self._relay_mod.amplitude = 0.785
@@ -123,17 +125,21 @@ class RelayController(AttitudeControllerNode):
         return self._relay_armed
 
     def arm(self) -> tuple[bool, str]:
+        if self._relayed < self.p['arm_fresh_estimates']:
+            return False, f'relay: {self._relayed} of {self.p["arm_fresh_estimates"]} estimates relayed'
         self._relay_armed = True
         return True, 'relay'
 
     def disarm(self, who: str = '') -> tuple[bool, str]:
         self._relay_armed = False
+        self._relayed = 0
         return True, ''
 
     def _on_timer(self) -> None:
         pass
 
     def _on_attitude(self, msg, gid=None) -> None:
+        self._relayed += 1
         stamp = msg.header.stamp
         m = self._relay_mod
         m.header.stamp = stamp

@@ -71,7 +71,7 @@ def fly(duration: float, composed: bool, domain_id: int, workdir: Path, relay_fl
     time [s], achieved speed, whole-run wall time [s] and the CPU [ms] per IMU frame of each process
     over the armed flight (``cpu``: {process: (all threads, main thread) ms}; ``airpulse`` is the
     director, composed the host)."""
-    from airpulse_bringup.benches.latency import node_processes, process_cpu_ns
+    from airpulse_bringup.benches.latency import node_processes, thread_cpu_ns
     from airpulse_bringup.flight.graph import NODES
 
     exe = str(Path(sys.executable).parent / 'airpulse')
@@ -82,7 +82,7 @@ def fly(duration: float, composed: bool, domain_id: int, workdir: Path, relay_fl
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=workdir)
     lines: list[str] = []
-    snapshots: list[dict[str, int]] = []
+    snapshots: list[dict[str, dict[str, int]]] = []
     pids: dict[str, int] = {}
     try:
         for line in proc.stdout:
@@ -90,7 +90,7 @@ def fly(duration: float, composed: bool, domain_id: int, workdir: Path, relay_fl
             if line.startswith(('armed (', 'disarmed after')):
                 if not pids:
                     pids = node_processes(f'{bag}.logs', tuple(NODES)) | {'airpulse': proc.pid}
-                snapshots.append({k: process_cpu_ns(v) for k, v in pids.items()})
+                snapshots.append({k: thread_cpu_ns(v) for k, v in pids.items()})
         proc.wait(timeout=300 + 10 * duration)
     finally:
         if proc.poll() is None:
@@ -105,8 +105,14 @@ def fly(duration: float, composed: bool, domain_id: int, workdir: Path, relay_fl
     cpu = {}
     if len(snapshots) == 2:
         a, b = snapshots
-        cpu = {k: tuple((b[k][i] - a[k][i]) / 1e6 / frames for i in (0, 1))
-               for k in b if b[k][0] >= a[k][0] > 0}
+        cpu = {}
+        for k, pid in pids.items():
+            if str(pid) not in a[k] or str(pid) not in b[k]:
+                continue
+            # a thread started in between counts in full, one ended in between is not seen
+            whole = sum(ns - a[k].get(t, 0) for t, ns in b[k].items()) / 1e6 / frames
+            main = (b[k].get(str(pid), 0) - a[k].get(str(pid), 0)) / 1e6 / frames
+            cpu[k] = (whole, main)
     return {'wall': float(m.group(3)), 'speed': float(m.group(1)), 'total': total, 'cpu': cpu}
 
 
