@@ -316,3 +316,87 @@ def test_closed_loop_yaw_turn_with_p_only_converges(channel):
     err = np.degrees(np.abs(np.convolve(r[-300:, 5] - r[-300:, 6], np.ones(n) / n, mode='valid')))
     assert err.max() < 5.0
     assert np.degrees(r[600, 5]) > 5.0        # turning the right way early on
+
+
+@pytest.mark.parametrize('imu_offset', [(0.0, 0.0, 0.0), (-0.03, 0.0, -0.007)])
+def test_specific_force_is_the_imu_points_acceleration_in_the_body_frame(imu_offset):
+    """The accelerometer model f = F/m + w' x rho + w x (w x rho) + 2 w x rho' + rho'' (rho = IMU - CG,
+    the CG moving in the body: the Coriolis term -2 w x c') against the kinematics it stands for: the
+    IMU point's world position, differentiated twice, plus g, rotated into the body. A wrong sign of any
+    term (the Coriolis term gives ~-0.5 g of mean forward specific force in a replay, docs/twin.md)
+    fails both the mean and the waveform."""
+    from airpulse_bridge.sim.plant import G0, _rot
+
+    plant = Plant(PlantParams(imu_offset=imu_offset))
+    plant.reset(pitch=math.radians(-25.0))
+    dt = plant.p.dt
+    per_cmd = int(round(0.01 / dt))
+    pos, rot, sf = [], [], []
+    for k in range(int(6.0 / dt)):
+        if k % per_cmd == 0:
+            y = -NOMINAL_AMPLITUDE_RAD * math.sin(2 * math.pi * NOMINAL_FREQUENCY_HZ * k * dt)
+            plant.set_wing_targets(y, y)
+        plant.step()
+        r = np.array(_rot(plant.q))
+        pos.append(np.array(plant.state().imu_position) + r @ np.array(imu_offset))
+        rot.append(r)
+        sf.append(plant.specific_force)
+    pos, rot, sf = np.array(pos), np.array(rot), np.array(sf)
+    acc = (pos[2:] - 2 * pos[1:-1] + pos[:-2]) / dt ** 2 + np.array([0.0, 0.0, G0])
+    kin = np.einsum('nji,nj->ni', rot[1:-1], acc)[500:]     # body axes; the first second dropped
+    model = sf[2:][500:]                                     # the step's force gives the centred difference
+    assert np.std(model[:, 0]) > 0.3 * G0 and np.std(model[:, 2]) > 0.8 * G0     # a strong wingbeat signal
+    assert np.abs(model.mean(axis=0) - kin.mean(axis=0)).max() < 0.005 * G0
+    assert np.sqrt(np.mean((model - kin) ** 2, axis=0)).max() < 0.25 * np.std(model, axis=0).max()
+
+
+def test_servo_delay_is_a_pure_transport_delay_of_the_command():
+    """``servo_delay``: the wings of a delayed plant move as the undelayed plant's did that long before
+    (same lag and rate limit, no attenuation), and the rig wrench over whole cycles is unchanged."""
+    delay = 0.05
+    plants = [Plant(PlantParams(servo_delay=d)) for d in (0.0, delay)]
+    dt = plants[0].p.dt
+    per_cmd = int(round(0.01 / dt))
+    phi = [[], []]
+    for k in range(int(2.0 / dt)):
+        for i, pl in enumerate(plants):
+            if k % per_cmd == 0:
+                y = -NOMINAL_AMPLITUDE_RAD * math.sin(2 * math.pi * NOMINAL_FREQUENCY_HZ * k * dt)
+                pl.set_wing_targets(y, 0.5 * y)
+            pl.hold()
+            pl.step()
+            phi[i].append(pl.phi[0])
+    shift = int(round(delay / dt))
+    undelayed, delayed = np.array(phi[0]), np.array(phi[1])
+    assert np.abs(delayed[:shift]).max() == 0.0                   # nothing moves before the delay
+    assert np.abs(delayed[shift:] - undelayed[:-shift]).max() < 1e-9
+    cmd = star_phase_command(NOMINAL_AMPLITUDE_RAD, 0.0, 0.0, NOMINAL_FREQUENCY_HZ)
+    f0, m0 = plants[0].cycle_average_wrench(cmd, cmd, cycles=6)
+    f1, m1 = plants[1].cycle_average_wrench(cmd, cmd, cycles=6)
+    assert np.allclose(f0, f1, atol=0.01) and np.allclose(m0, m1, atol=5e-4)
+
+
+def test_aero_phase_delays_the_flapping_force_behind_the_wing_motion():
+    """``aero_phase``: the rig profile's force acts that fraction of a cycle later over the same
+    wing motion (the compliant wing's lag); the wing motion itself is unchanged."""
+    cmd = star_phase_command(NOMINAL_AMPLITUDE_RAD, 0.0, 0.0, NOMINAL_FREQUENCY_HZ)
+    series = []
+    for phase in (0.0, 0.1):
+        pl = Plant(PlantParams(aero_phase=phase))
+        dt = pl.p.dt
+        fz, phi = [], []
+        for k in range(int(3.0 / dt)):
+            if k % 5 == 0:
+                pl.set_wing_targets(cmd(k * dt), cmd(k * dt))
+            pl.hold()
+            pl.step()
+            fz.append(pl.flap_force[2])
+            phi.append(pl.phi[0])
+        series.append((np.array(fz[-int(2.0 / dt):]), np.array(phi[-int(2.0 / dt):])))
+    (fz0, phi0), (fz1, phi1) = series
+    assert np.array_equal(phi0, phi1)
+    n = len(fz0)
+    lags = np.arange(0, int(0.3 / dt))
+    corr = [np.dot(fz0[:n - L], fz1[L:]) for L in lags]
+    lag_s = lags[int(np.argmax(corr))] * dt
+    assert lag_s == pytest.approx(0.1 / NOMINAL_FREQUENCY_HZ, abs=0.006)

@@ -32,6 +32,11 @@ def test_parameters_are_named_bounded_and_mapped_onto_the_plant():
     z = twin.plant_params({'cg_offset_z': -0.01})                  # CG lower: the support further above it
     assert z.ac[2] == pytest.approx(base.ac[2] + 0.01)
     assert z.drag_point[2] == pytest.approx(base.drag_point[2] + 0.01)
+    d = twin.plant_params({'servo_delay_s': 0.1, 'aero_phase': 0.15})
+    assert d.servo_delay == 0.1 and d.aero_phase == 0.15 and d.servo_tau == base.servo_tau
+    assert twin.BY_NAME['servo_delay_s'].default(d) == 0.1 and twin.BY_NAME['aero_phase'].default(d) == 0.15
+    with pytest.raises(ValueError, match='servo_delay_s'):
+        twin.plant_params({'servo_delay_s': 0.3})
     with pytest.raises(ValueError, match='servo_tau'):
         twin.plant_params({'servo_tau': 1.0})
     with pytest.raises(ValueError, match='unknown parameter'):

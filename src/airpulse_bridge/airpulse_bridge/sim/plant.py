@@ -144,6 +144,7 @@ pitches in phase with the wings alone gives -0.49 g (docs/twin.md).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -209,6 +210,8 @@ class PlantParams:
     servo_rate_max: float = 25.0
     servo_limit: float = math.radians(80.0)
     wing_tau: float = 0.008
+    # transport delay of the servo command under load [s] (0 = the lag and rate limit only)
+    servo_delay: float = 0.0
     # wing geometry
     cant: float = math.radians(25.0)
     hinge: tuple[float, float, float] = (0.0, 0.010, 0.0)
@@ -218,6 +221,9 @@ class PlantParams:
     r2: float = 0.128
     cp_chord_x: float = -0.030
     lateral_fraction: float = 0.0
+    # phase of the rig's force profile behind the wing's rigid motion [cycles] (the compliant
+    # wing's aerodynamic lag; the profile's phase origin is ASSUMED)
+    aero_phase: float = 0.0
     # airspeed aerodynamics and damping (body axes)
     # stroke-averaged support (lift) at the aerodynamic centre, damping, drag
     ac: tuple[float, float, float] = (0.019, 0.0, 0.040)
@@ -500,6 +506,7 @@ class Plant:
         self.horn = [0.0, 0.0]
         self.horn_rate = [0.0, 0.0]
         self.target = [0.0, 0.0]
+        self._pending: deque = deque()    # (due time, left, right): targets within servo_delay
         self.servo_work = [0.0, 0.0]      # cumulative |mechanical work| per servo [J]
         for tr in self.trackers:
             tr.reset()
@@ -529,11 +536,15 @@ class Plant:
     def set_servo_pulses(self, left_us: float, right_us: float) -> None:
         """Servo targets from PWM pulse widths [us] (SERVO_CMD)."""
         cal = self.calibration
-        self.target = [cal.pulse_to_angle(left_us, 0), cal.pulse_to_angle(right_us, 1)]
+        self.set_wing_targets(cal.pulse_to_angle(left_us, 0), cal.pulse_to_angle(right_us, 1))
 
     def set_wing_targets(self, left: float, right: float) -> None:
-        """Servo targets as stroke angles [rad] (phi > 0 = wing up)."""
-        self.target = [float(left), float(right)]
+        """Servo targets as stroke angles [rad] (phi > 0 = wing up); they reach the servos
+        ``servo_delay`` later (the next step when 0)."""
+        if self.p.servo_delay > 0.0:
+            self._pending.append((self.t + self.p.servo_delay, float(left), float(right)))
+        else:
+            self.target = [float(left), float(right)]
 
     # -- kinematics: mass properties, h_rel, omega -------------------------------
 
@@ -580,10 +591,10 @@ class Plant:
                 continue
             half = tr.half_phase(self.t)
             if tr.going_up:
-                tau = prof.tau_top + 0.5 + 0.5 * half
+                tau = prof.tau_top + 0.5 + 0.5 * half - p.aero_phase
                 T_half = tr.T_up
             else:
-                tau = prof.tau_top + 0.5 * half
+                tau = prof.tau_top + 0.5 * half - p.aero_phase
                 T_half = tr.T_down
             u = min(2.5, 2.0 * tr.amplitude / T_half / u0)
             scale = 0.5 * p.force_scale * u * u
@@ -663,7 +674,11 @@ class Plant:
         m = p.mass
         k_wing = dt / p.wing_tau
         trackers = self.trackers
+        pending = self._pending
         for _ in range(n):
+            while pending and pending[0][0] <= self.t + 1e-9:
+                _, tl, tr_ = pending.popleft()
+                self.target = [tl, tr_]
             # servos (lag + rate limit), then the wing assembly on its arm (lag)
             for i in (0, 1):
                 self.horn[i], self.horn_rate[i] = servo_step(self.horn[i], self.horn_rate[i],
@@ -789,7 +804,7 @@ class Plant:
         """
         import copy
         saved = copy.deepcopy((self.fixed_body, self.t, self.phi, self.dphi, self.horn, self.horn_rate,
-                               self.H, self.vel, self.trackers))
+                               self.H, self.vel, self.trackers, self.target, self._pending))
         self.fixed_body = True
         self.vel = (0.0, 0.0, 0.0)
         dt = self.p.dt
@@ -810,7 +825,7 @@ class Plant:
                 acc_m += self.flap_torque
                 n += 1
         (self.fixed_body, self.t, self.phi, self.dphi, self.horn, self.horn_rate,
-         self.H, self.vel, self.trackers) = saved
+         self.H, self.vel, self.trackers, self.target, self._pending) = saved
         self._kinematics()
         return acc_f / n, acc_m / n
 

@@ -68,6 +68,10 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter('imu_offset_z', 'IMU above the inertia table\'s origin [m] (+-30 mm)', -0.03, 0.03),
     Parameter('imu_mount_pitch_deg', 'IMU board pitched on the body about y [deg] (mounting)', -10.0, 10.0),
     Parameter('accel_bias_x', 'accelerometer x offset [m/s^2] (ICM-42688-P: +-50 mg)', -0.5, 0.5),
+    Parameter('servo_delay_s', 'transport delay of the servo command under aerodynamic load [s] (0..150 ms: '
+              'the real body motion trails the logged command by ~0.1 s more than the twin\'s)', 0.0, 0.15),
+    Parameter('aero_phase', 'the rig\'s force profile behind the wing\'s rigid motion [cycles] (compliant '
+              'wing; the profile\'s phase origin is assumed: +-0.25)', -0.25, 0.25),
     Parameter('release_delay_s', 'the hand lets go this long after the first flapping pulse [s] '
               '(the replay\'s alignment, not the plant)', 0.0, 0.5),
 )
@@ -85,6 +89,7 @@ def _get(p: PlantParams | None, name: str) -> float:
             'servo_rate_max': p.servo_rate_max, 'cg_offset_x': -p.ac[0] + PlantParams().ac[0],
             'cg_offset_z': -p.ac[2] + PlantParams().ac[2],
             'hinge_aero_coeff': p.hinge_aero_coeff, 'force_scale': p.force_scale,
+            'servo_delay_s': p.servo_delay, 'aero_phase': p.aero_phase,
             'imu_offset_x': p.imu_offset[0],
             'imu_offset_z': p.imu_offset[2]}[name]
 
@@ -111,9 +116,11 @@ def plant_params(values: dict[str, float], base: PlantParams | None = None) -> P
         eff[1] = values['eff_pitch_star']
     if 'rot_damping_pitch' in values:
         rot[1] = values['rot_damping_pitch']
-    for name in ('servo_tau', 'servo_rate_max', 'hinge_aero_coeff', 'force_scale'):
+    for name in ('servo_tau', 'servo_rate_max', 'hinge_aero_coeff', 'force_scale', 'aero_phase'):
         if name in values:
             kw[name] = float(values[name])
+    if 'servo_delay_s' in values:
+        kw['servo_delay'] = float(values['servo_delay_s'])
     if 'imu_offset_x' in values or 'imu_offset_z' in values:
         kw['imu_offset'] = (float(values.get('imu_offset_x', p.imu_offset[0])), p.imu_offset[1],
                             float(values.get('imu_offset_z', p.imu_offset[2])))
