@@ -21,7 +21,11 @@ Servos (Methods "Fabrication": BlueArrow D30T MG HV at 8.2 V)
     D30T-class HV servo at 8.2 V; the paper gives no number), clamped to
     +-80 deg (ASSUMED). The wing assembly follows the horn through a second
     lag (``wing_tau`` 8 ms, ASSUMED: arm/connector compliance), which keeps
-    the wing acceleration finite under the CPG's 100 Hz command steps.
+    the wing acceleration finite under the CPG's 100 Hz command steps. A
+    transport delay ``servo_delay`` (0 by default) holds each command back
+    before the servo sees it: a servo under aerodynamic load or a filter on
+    the board (the real body motion trails the logged command by ~0.1 s more
+    than the twin's, docs/twin.md).
 
 Wing geometry and the 50 deg dihedral (Results "Design", appendix table)
     The paper: the servo axes are canted relative to the longitudinal
@@ -65,7 +69,10 @@ Flapping forces (Methods "Characterization of compliant wings",
     U = 2 zeta_hat / T_half, proportional to Phi f within each half stroke
     (Methods, U_ref = 2 Phi f r_2). A STAR stroke therefore stretches and
     scales the two halves of the profile. The paper does not give the
-    profile's phase origin: its Fz maximum is put at mid-downstroke (ASSUMED).
+    profile's phase origin: its Fz maximum is put at mid-downstroke (ASSUMED);
+    ``aero_phase`` (cycles, 0 by default) moves the profile later over the
+    wing's rigid motion (the compliant wing's aerodynamic lag, Methods
+    "Characterization of compliant wings": bending up to 14 deg).
     In free flight the profile is scaled by ``force_scale`` 0.72, CALIBRATED on
     the real trial's acceleration magnitude and its servo power together with
     ``hinge_aero_coeff`` (``airpulse calibrate LOG --params
@@ -750,8 +757,9 @@ class Plant:
                               qz + hdt * (qw * wz + qx * wy - qy * wx))
             nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             self.q = (qw * nq, qx * nq, qy * nq, qz * nq)
-            # specific force at the IMU (body origin), rho = -c:
-            # f = F/m - [w' x rho + w x (w x rho) + 2 w x rho' + rho'']
+            # specific force at the IMU, rho = imu_offset - c (c the CG in the body):
+            # f = F/m + w' x rho + w x (w x rho) + 2 w x rho' + rho'', rho' = -c'
+            # (tests/cores/test_plant.py checks it against the IMU point's kinematics)
             L, Rr = self._rows
             dl, dr = self.dphi
             cdot = (L[6] * dl + Rr[6] * dr, L[9] * dl + Rr[9] * dr, L[7] * dl + Rr[7] * dr)
