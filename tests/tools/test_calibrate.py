@@ -32,8 +32,9 @@ def test_parameters_are_named_bounded_and_mapped_onto_the_plant():
     z = twin.plant_params({'cg_offset_z': -0.01})                  # CG lower: the support further above it
     assert z.ac[2] == pytest.approx(base.ac[2] + 0.01)
     assert z.drag_point[2] == pytest.approx(base.drag_point[2] + 0.01)
-    d = twin.plant_params({'servo_delay_s': 0.1, 'aero_phase': 0.15})
+    d = twin.plant_params({'servo_delay_s': 0.1, 'aero_phase': 0.15, 'pitch_damping_on_rate': 0.5})
     assert d.servo_delay == 0.1 and d.aero_phase == 0.15 and d.servo_tau == base.servo_tau
+    assert d.pitch_damping_on_rate == 0.5 and d.rot_damping == base.rot_damping
     assert twin.BY_NAME['servo_delay_s'].default(d) == 0.1 and twin.BY_NAME['aero_phase'].default(d) == 0.15
     with pytest.raises(ValueError, match='servo_delay_s'):
         twin.plant_params({'servo_delay_s': 0.3})
@@ -120,6 +121,31 @@ def test_objective_keeps_only_the_named_terms():
     assert cal.cost_of(part) == pytest.approx(3.0 * 0.5 + (1.0 + 4.0) / 4.0)
     assert cal.cost_of(part, ('accel_mean', 'power')) == pytest.approx(0.25)
     assert cal.cost_of(part, ('pitch',)) == pytest.approx(1.5)
+    assert cal.cost_of({**part, 'waveform_fit_pct': 80.0}, ('waveform',)) == pytest.approx(3.0 * 0.2)
+    assert cal.cost_of(part, ('waveform',)) == pytest.approx(3.0 * 2.0)      # no waveforms: the worst
+
+
+def test_wingbeat_waveforms_identify_a_servo_delay():
+    """The phase-averaged pitch, forward and up specific force over the wingbeat (Fig. 5B-C) of a
+    flight with an 80 ms servo delay: the same plant with that delay reproduces them (seed noise
+    only), the undelayed one does not: the term that identifies servo_delay_s (docs/twin.md)."""
+    ref = _example_reference()
+    times, levels = np.array(ref.step_times), np.radians(ref.step_pitch_deg)
+
+    def flight(delay, seed):
+        return twin.fly(lambda t: levels[np.searchsorted(times, t, 'right') - 1], 6.0, seed=seed,
+                        gains=(0.6, 0.45, 0.05), values={'servo_delay_s': delay},
+                        initial_pitch_deg=ref.initial_pitch_deg)
+
+    def waves(f):
+        return cal.wingbeat_waveforms(f.t, f.servo_left, f.t, f.pitch, f.t, f.accel, 1.0, 6.0)
+
+    real = waves(flight(0.08, 1))
+    assert set(real) == {'pitch', 'forward', 'up'} and all(len(w) == 50 for w in real.values())
+    same = cal.waveform_fit(waves(flight(0.08, 0)), real)
+    undelayed = cal.waveform_fit(waves(flight(0.0, 0)), real)
+    assert same > 80.0 and undelayed < same - 40.0
+    assert math.isnan(cal.waveform_fit(None, real))
 
 
 def test_onboard_pid_fit_recovers_a_known_clamped_controller():

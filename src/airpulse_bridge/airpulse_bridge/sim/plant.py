@@ -240,6 +240,9 @@ class PlantParams:
     drag: tuple[float, float] = (0.10, 0.10)
     drag_point: tuple[float, float, float] = (-0.060, 0.0, -0.010)
     rot_damping: tuple[float, float, float] = (3.0e-3, 4.0e-3, 3.0e-3)
+    # share of the pitch damping that acts on the body rate (intra-stroke, the fuselage and wings
+    # rotating through the air) instead of on the stroke-averaged rate H / I_mean (0..1)
+    pitch_damping_on_rate: float = 0.0
     ground: bool = True
     # servo load: aerodynamic hinge moment k phi'|phi'| [N m s^2] (ASSUMED: half the rig's
     # force amplitude, ~0.25 N per wing, at r_2 at the nominal peak stroke rate)
@@ -666,9 +669,10 @@ class Plant:
         d = p.rot_damping
         Im = self._inertia_mean
         H = self.H
+        kr = p.pitch_damping_on_rate
         f = (fs0 + fd0, fs1 + fd1, fs2)
         m = (ry * fs2 - rz * fs1 - dz * fd1 - d[0] * H[0] / Im[0],
-             rz * fs0 - rx * fs2 + dz * fd0 - d[1] * H[1] / Im[1],
+             rz * fs0 - rx * fs2 + dz * fd0 - d[1] * ((1.0 - kr) * H[1] / Im[1] + kr * self.omega[1]),
              rx * fs1 - ry * fs0 + dx * fd1 - dy * fd0 - d[2] * H[2] / Im[2])
         return f, m
 

@@ -15,7 +15,11 @@ physical bounds (``scipy.optimize.minimize``, bounded Powell in normalised coord
 on the FIT part of every log (the flight's first ``--split`` fraction): fit = the twin fit of
 the slow pitch (RLS slow pitch; legacy ``LRS_pitch``), the paper's Fit definition; the body
 terms are normalised by the issue's tolerances (10 %, 10 %, 0.05 g, 5 %); ``--terms`` keeps some
-of them. Each evaluation flies ``--seeds`` sensor-noise seeds and averages. The rest of each
+of them. On request (``--terms ...,waveform``) ``+ 3 (1 - waveform fit/100)``: the mean twin fit of
+the phase-averaged pitch, forward and up specific force over the wingbeat (Fig. 5B-C, about their
+own means), the part of the flight that a hold does identify: the wingbeat's phase and shape
+(:func:`wingbeat_waveforms`; it pins ``servo_delay_s``, docs/twin.md). Each evaluation flies
+``--seeds`` sensor-noise seeds and averages. The rest of each
 flight is HELD OUT and reported apart, before and after. The result is a params file (YAML):
 each parameter's value, default, bounds and meaning, the logs, the fit before/after.
 """
@@ -44,6 +48,7 @@ __all__ = ['OnboardPid', 'Trial', 'calibrate', 'evaluate', 'fit_onboard_pid', 'i
 DEFAULT_PARAMS = ('eff_pitch_offset', 'rot_damping_pitch', 'servo_tau', 'servo_rate_max', 'cg_offset_x',
                   'hinge_aero_coeff', 'imu_offset_x', 'imu_offset_z')
 PITCH_WEIGHT = 3.0     # the slow-pitch fit against the four body-motion terms
+WAVEFORM_WEIGHT = 3.0  # the wingbeat waveforms' fit (term 'waveform', on request)
 
 
 @dataclass
@@ -185,6 +190,10 @@ class Trial:
     acc_real: np.ndarray
     power_t: np.ndarray
     power_real: np.ndarray
+    servo_t: np.ndarray | None = None          # the real left stroke command [rad] (wingbeat clock)
+    servo_real: np.ndarray | None = None
+    pitch_t: np.ndarray | None = None          # the real Madgwick pitch [rad]
+    pitch_real: np.ndarray | None = None
 
     @classmethod
     def load(cls, path) -> Trial:
@@ -193,10 +202,46 @@ class Trial:
         t = np.arange(0.0, r.duration_s, 0.01)
         return cls(str(path), np.asarray(r.step_times), np.radians(r.step_pitch_deg), r.duration_s,
                    r.initial_pitch_deg, t, np.degrees(np.interp(t, real.t_att, real.pitch_slow)),
-                   real.t_acc, real.accel, real.t_power, real.power)
+                   real.t_acc, real.accel, real.t_power, real.power, real.t_servo, real.servo_left,
+                   real.t_att, real.pitch)
 
     def reference(self, t: float) -> float:
         return float(self.levels[int(np.searchsorted(self.times, t, 'right')) - 1])
+
+
+WAVEFORMS = ('pitch', 'forward', 'up')
+
+
+def wingbeat_waveforms(t_servo, servo, t_att, pitch, t_acc, acc, lo: float, hi: float) -> dict | None:
+    """Phase-averaged pitch [deg], forward and up specific force [g] over the wingbeats in
+    [lo, hi) (Fig. 5B-C; the cycle from the left stroke command's downward crossings), 50 points
+    each, or None when fewer than three wingbeats."""
+    from airpulse_bringup.analysis.phase_average import cycle_starts_from_servo, phase_average
+
+    s = (t_servo >= lo) & (t_servo < hi) & np.isfinite(servo)
+    if s.sum() < 50:
+        return None
+    starts = cycle_starts_from_servo(t_servo[s], servo[s])
+    if len(starts) < 4:
+        return None
+    a = (t_att >= lo) & (t_att < hi)
+    b = (t_acc >= lo) & (t_acc < hi)
+    out = {}
+    for name, t, x in (('pitch', t_att[a], np.degrees(pitch[a])), ('forward', t_acc[b], acc[b, 0] / G0),
+                       ('up', t_acc[b], acc[b, 2] / G0)):
+        try:
+            out[name] = phase_average(t, x, starts, cycles=None, n_points=50).waveform
+        except AnalysisError:
+            return None
+    return out
+
+
+def waveform_fit(sim: dict | None, real: dict | None) -> float:
+    """Mean over pitch, forward and up of the twin fit of the phase-averaged waveforms about their
+    own means (the shape and phase over the wingbeat; the means are separate terms) [%]."""
+    if not sim or not real:
+        return float('nan')
+    return float(np.mean([twin_fit(sim[k] - sim[k].mean(), real[k] - real[k].mean()) for k in WAVEFORMS]))
 
 
 def _part_stats(trial: Trial, flight, lo: float, hi: float) -> dict:
@@ -218,27 +263,42 @@ def _part_stats(trial: Trial, flight, lo: float, hi: float) -> dict:
         'forward_mean_g': [float(flight.accel[:n][m][:, 0].mean() / G0),
                            float(trial.acc_real[ra][:, 0].mean() / G0)],
         'power_w': [float(flight.power[:n][m].mean()), float(trial.power_real[rp].mean())],
+        'waveform_fit_pct': _waveform_fit_of(trial, flight, lo, hi),
     }
 
 
-TERMS = ('pitch', 'accel_mean', 'accel_std', 'forward', 'power')
+def _waveform_fit_of(trial: Trial, flight, lo: float, hi: float) -> float:
+    if trial.servo_t is None or trial.pitch_t is None:
+        return float('nan')
+    real = wingbeat_waveforms(trial.servo_t, trial.servo_real, trial.pitch_t, trial.pitch_real, trial.acc_t,
+                              trial.acc_real, lo, hi)
+    t = flight.t
+    sim = wingbeat_waveforms(t, flight.servo_left, t, flight.pitch, t, flight.accel, lo, hi)
+    return waveform_fit(sim, real)
 
 
-def cost_of(s: dict, terms=TERMS) -> float:
+TERMS = ('pitch', 'accel_mean', 'accel_std', 'forward', 'power', 'waveform')
+DEFAULT_TERMS = TERMS[:5]
+
+
+def cost_of(s: dict, terms=DEFAULT_TERMS) -> float:
     """The objective J of one part (module docstring), over the named ``terms`` only."""
     fit = s['pitch_fit_pct'] if math.isfinite(s['pitch_fit_pct']) else -100.0
+    wf = s.get('waveform_fit_pct', math.nan)
+    wf = wf if math.isfinite(wf) else -100.0
     am, asd, fw, pw = s['accel_mean_g'], s['accel_std_g'], s['forward_mean_g'], s['power_w']
     body = {'accel_mean': ((am[0] / am[1] - 1.0) / 0.1) ** 2,
             'accel_std': ((asd[0] / asd[1] - 1.0) / 0.1) ** 2,
             'forward': ((fw[0] - fw[1]) / 0.05) ** 2, 'power': ((pw[0] / pw[1] - 1.0) / 0.05) ** 2}
     j = PITCH_WEIGHT * (1.0 - fit / 100.0) if 'pitch' in terms else 0.0
+    j += WAVEFORM_WEIGHT * (1.0 - wf / 100.0) if 'waveform' in terms else 0.0
     return j + sum(v for k, v in body.items() if k in terms) / 4.0
 
 
 def _mean_stats(parts: list[dict]) -> dict:
     """The per-seed part statistics averaged (lists element-wise); ``*_spread``: their std."""
     out = dict(parts[0])
-    for k in ('pitch_fit_pct', 'pitch_rmse_deg'):
+    for k in ('pitch_fit_pct', 'pitch_rmse_deg', 'waveform_fit_pct'):
         v = [p[k] for p in parts]
         out[k] = float(np.mean(v))
         if len(parts) > 1:
@@ -250,7 +310,7 @@ def _mean_stats(parts: list[dict]) -> dict:
 
 def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gains,
              integral_limit_deg: float = 0.0, seeds: int = 1, delta_s_max_deg: float = 15.0,
-             terms=TERMS) -> dict:
+             terms=DEFAULT_TERMS) -> dict:
     """Fly every trial with ``values``; the fit part's and held-out part's numbers per trial.
 
     With ``seeds`` > 1 each trial is flown that many times (IMU and power-sensor noise seeds
@@ -279,7 +339,7 @@ def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gain
 def calibrate(trials: list[Trial], names=DEFAULT_PARAMS, split: float = 0.6, channel: str = 'offset',
               gains=(0.6, 0.45, 0.05), max_evals: int = 150, progress=None,
               integral_limit_deg: float = 0.0, seeds: int = 1, delta_s_max_deg: float = 15.0,
-              terms=TERMS) -> dict:
+              terms=DEFAULT_TERMS) -> dict:
     """Bounded Powell over the normalised parameters ``names``; returns values and both evaluations."""
     from scipy.optimize import minimize
 
@@ -357,7 +417,8 @@ def _line(tag: str, s: dict) -> str:
     spread = f' (+-{s["pitch_fit_pct_spread"]:.1f})' if 'pitch_fit_pct_spread' in s else ''
     return (f'    {tag:<9} fit {s["pitch_fit_pct"]:7.2f} %{spread}  RMSE {s["pitch_rmse_deg"]:5.2f} deg  '
             f'|a| {am[0]:.2f}+-{asd[0]:.2f} g (real {am[1]:.2f}+-{asd[1]:.2f})  '
-            f'fwd {fw[0]:+.2f} g (real {fw[1]:+.2f})  power {pw[0]:.2f} W (real {pw[1]:.2f})')
+            f'fwd {fw[0]:+.2f} g (real {fw[1]:+.2f})  power {pw[0]:.2f} W (real {pw[1]:.2f})  '
+            f'wingbeat waveforms fit {s.get("waveform_fit_pct", math.nan):.1f} %')
 
 
 def _num(v, f='.2f') -> str:
@@ -408,8 +469,9 @@ def main(argv: list[str] | None = None) -> int:
                     help=f'parameters to fit, comma separated (known: {", ".join(BY_NAME)})')
     ap.add_argument('--split', type=float, default=0.6, help='fit part = this fraction of each flight (0.6)')
     ap.add_argument('--max-evals', type=int, default=150, help='objective evaluations (150)')
-    ap.add_argument('--terms', default=','.join(TERMS),
-                    help=f'objective terms, comma separated (default all: {",".join(TERMS)})')
+    ap.add_argument('--terms', default=','.join(DEFAULT_TERMS),
+                    help=f'objective terms, comma separated (default: {",".join(DEFAULT_TERMS)}; known: '
+                         f'{",".join(TERMS)})')
     ap.add_argument('--seeds', type=int, default=3,
                     help='flights per evaluation, sensor-noise seeds 0..N-1, numbers averaged (3)')
     ap.add_argument('-o', '--output', default='calibrated_plant.yaml', help='params file to write (YAML)')

@@ -72,6 +72,8 @@ PARAMETERS: tuple[Parameter, ...] = (
               'the real body motion trails the logged command by ~0.1 s more than the twin\'s)', 0.0, 0.15),
     Parameter('aero_phase', 'the rig\'s force profile behind the wing\'s rigid motion [cycles] (compliant '
               'wing; the profile\'s phase origin is assumed: +-0.25)', -0.25, 0.25),
+    Parameter('pitch_damping_on_rate', 'share of the pitch damping D_y on the body rate (intra-stroke) '
+              'instead of the stroke-averaged rate H/I [-]', 0.0, 1.0),
     Parameter('release_delay_s', 'the hand lets go this long after the first flapping pulse [s] '
               '(the replay\'s alignment, not the plant)', 0.0, 0.5),
 )
@@ -90,6 +92,7 @@ def _get(p: PlantParams | None, name: str) -> float:
             'cg_offset_z': -p.ac[2] + PlantParams().ac[2],
             'hinge_aero_coeff': p.hinge_aero_coeff, 'force_scale': p.force_scale,
             'servo_delay_s': p.servo_delay, 'aero_phase': p.aero_phase,
+            'pitch_damping_on_rate': p.pitch_damping_on_rate,
             'imu_offset_x': p.imu_offset[0],
             'imu_offset_z': p.imu_offset[2]}[name]
 
@@ -116,7 +119,8 @@ def plant_params(values: dict[str, float], base: PlantParams | None = None) -> P
         eff[1] = values['eff_pitch_star']
     if 'rot_damping_pitch' in values:
         rot[1] = values['rot_damping_pitch']
-    for name in ('servo_tau', 'servo_rate_max', 'hinge_aero_coeff', 'force_scale', 'aero_phase'):
+    for name in ('servo_tau', 'servo_rate_max', 'hinge_aero_coeff', 'force_scale', 'aero_phase',
+                 'pitch_damping_on_rate'):
         if name in values:
             kw[name] = float(values[name])
     if 'servo_delay_s' in values:
