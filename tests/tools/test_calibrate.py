@@ -191,3 +191,21 @@ def test_evaluation_over_seeds_averages_and_reports_the_spread():
     three = cal.evaluate([trial], {}, 0.6, 'offset', (0.6, 0.45, 0.05), seeds=3)['trials'][0]['whole']
     assert 'pitch_fit_pct_spread' not in one and three['pitch_fit_pct_spread'] > 0.0
     assert three['pitch_fit_pct'] < 100.0 and np.isfinite(three['pitch_fit_pct'])
+
+
+def test_hold_out_first_swaps_the_parts():
+    """``--hold-out first``: the held-out part is the flight's first 1 - split, the fit part the rest,
+    each part's numbers those of its own interval."""
+    r = _example_reference()
+    times, levels = np.array(r.step_times), np.radians(r.step_pitch_deg)
+    f = twin.fly(lambda t: levels[np.searchsorted(times, t, 'right') - 1], 5.0, gains=(0.6, 0.45, 0.05),
+                 initial_pitch_deg=r.initial_pitch_deg, seed=7)
+    trial = cal.Trial('synthetic', times, levels, 5.0, r.initial_pitch_deg, f.t, np.degrees(f.pitch_slow),
+                      f.t, f.accel, f.t, f.power)
+    last = cal.evaluate([trial], {}, 0.6, 'offset', (0.6, 0.45, 0.05))['trials'][0]
+    first = cal.evaluate([trial], {}, 0.6, 'offset', (0.6, 0.45, 0.05), hold_out='first')['trials'][0]
+    assert last['fit_part']['interval_s'] == pytest.approx([0.0, 3.0])
+    assert last['held_out']['interval_s'] == pytest.approx([3.0, 5.0], abs=1e-6)
+    assert first['held_out']['interval_s'] == pytest.approx([0.0, 2.0])
+    assert first['fit_part']['interval_s'] == pytest.approx([2.0, 5.0], abs=1e-6)
+    assert first['fit_part']['accel_mean_g'] != last['fit_part']['accel_mean_g']

@@ -12,8 +12,9 @@ physical bounds (``scipy.optimize.minimize``, bounded Powell in normalised coord
 ``J = 3 (1 - fit/100) + ((|a|_mean ratio - 1)/0.1)^2/4 + ((|a|_std ratio - 1)/0.1)^2/4
 + ((forward_mean_sim - forward_mean_real)/0.05 g)^2/4 + ((power ratio - 1)/0.05)^2/4``
 
-on the FIT part of every log (the flight's first ``--split`` fraction): fit = the twin fit of
-the slow pitch (RLS slow pitch; legacy ``LRS_pitch``), the paper's Fit definition; the body
+on the FIT part of every log (the flight's first ``--split`` fraction; ``--hold-out first``: its
+last, the held-out part then the flight's first 1 - split, a hold-then-step trial's hold): fit =
+the twin fit of the slow pitch (RLS slow pitch; legacy ``LRS_pitch``), the paper's Fit definition; the body
 terms are normalised by the issue's tolerances (10 %, 10 %, 0.05 g, 5 %); ``--terms`` keeps some
 of them. On request (``--terms ...,waveform``) ``+ 3 (1 - waveform fit/100)``: the mean twin fit of
 the phase-averaged pitch, forward and up specific force over the wingbeat (Fig. 5B-C, about their
@@ -310,7 +311,7 @@ def _mean_stats(parts: list[dict]) -> dict:
 
 def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gains,
              integral_limit_deg: float = 0.0, seeds: int = 1, delta_s_max_deg: float = 15.0,
-             terms=DEFAULT_TERMS) -> dict:
+             terms=DEFAULT_TERMS, hold_out: str = 'last') -> dict:
     """Fly every trial with ``values``; the fit part's and held-out part's numbers per trial.
 
     With ``seeds`` > 1 each trial is flown that many times (IMU and power-sensor noise seeds
@@ -319,7 +320,7 @@ def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gain
     """
     out = []
     for tr in trials:
-        cut = split * tr.duration_s
+        cut = split * tr.duration_s if hold_out == 'last' else (1.0 - split) * tr.duration_s
         parts: dict[str, list] = {'fit_part': [], 'held_out': [], 'whole': []}
         flights = []
         for seed in range(max(1, int(seeds))):
@@ -329,7 +330,9 @@ def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gain
             flights.append(f)
             # the real flight's samples up to its last flapping pulse (not the parked wings after)
             end = tr.duration_s + 1e-9
-            for key, (lo, hi) in (('fit_part', (0.0, cut)), ('held_out', (cut, end)), ('whole', (0.0, end))):
+            early, late = (0.0, cut), (cut, end)
+            fit_iv, held_iv = (early, late) if hold_out == 'last' else (late, early)
+            for key, (lo, hi) in (('fit_part', fit_iv), ('held_out', held_iv), ('whole', (0.0, end))):
                 parts[key].append(_part_stats(tr, f, lo, hi))
         out.append({'log': tr.source, **{k: _mean_stats(v) for k, v in parts.items()}, 'seeds': len(flights),
                     '_flight': flights[0]})
@@ -339,7 +342,7 @@ def evaluate(trials: list[Trial], values: dict, split: float, channel: str, gain
 def calibrate(trials: list[Trial], names=DEFAULT_PARAMS, split: float = 0.6, channel: str = 'offset',
               gains=(0.6, 0.45, 0.05), max_evals: int = 150, progress=None,
               integral_limit_deg: float = 0.0, seeds: int = 1, delta_s_max_deg: float = 15.0,
-              terms=DEFAULT_TERMS) -> dict:
+              terms=DEFAULT_TERMS, hold_out: str = 'last') -> dict:
     """Bounded Powell over the normalised parameters ``names``; returns values and both evaluations."""
     from scipy.optimize import minimize
 
@@ -357,18 +360,20 @@ def calibrate(trials: list[Trial], names=DEFAULT_PARAMS, split: float = 0.6, cha
     def objective(x):
         evals[0] += 1
         j = evaluate(trials, values_of(x), split, channel, gains, integral_limit_deg, seeds,
-                     delta_s_max_deg, terms)['cost']
+                     delta_s_max_deg, terms, hold_out)['cost']
         if j < best[0]:
             best[0], best[1] = j, np.array(x)
         if progress:
             progress(evals[0], j, best[0])
         return j
 
-    before = evaluate(trials, {}, split, channel, gains, integral_limit_deg, seeds, delta_s_max_deg, terms)
+    before = evaluate(trials, {}, split, channel, gains, integral_limit_deg, seeds, delta_s_max_deg, terms,
+                      hold_out)
     minimize(objective, x0, method='Powell', bounds=[(0.0, 1.0)] * len(specs),
              options={'maxfev': int(max_evals), 'xtol': 1e-3, 'ftol': 1e-4})
     values = values_of(best[1])
-    after = evaluate(trials, values, split, channel, gains, integral_limit_deg, seeds, delta_s_max_deg, terms)
+    after = evaluate(trials, values, split, channel, gains, integral_limit_deg, seeds, delta_s_max_deg, terms,
+                     hold_out)
     return {'values': values, 'before': before, 'after': after, 'evaluations': evals[0]}
 
 
@@ -468,6 +473,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--params', default=','.join(DEFAULT_PARAMS),
                     help=f'parameters to fit, comma separated (known: {", ".join(BY_NAME)})')
     ap.add_argument('--split', type=float, default=0.6, help='fit part = this fraction of each flight (0.6)')
+    ap.add_argument('--hold-out', choices=('last', 'first'), default='last',
+                    help='which end of each flight is held out (last: the fit part comes first)')
     ap.add_argument('--max-evals', type=int, default=150, help='objective evaluations (150)')
     ap.add_argument('--terms', default=','.join(DEFAULT_TERMS),
                     help=f'objective terms, comma separated (default: {",".join(DEFAULT_TERMS)}; known: '
@@ -536,10 +543,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f'  {k} evaluations, J {j:.3f} (best {best:.3f}), {elapsed:.0f} s', flush=True)
 
     result = calibrate(trials, names, args.split, args.channel, gains, args.max_evals, progress, limit,
-                       max(1, args.seeds), out_limit, terms)
+                       max(1, args.seeds), out_limit, terms, args.hold_out)
     doc = params_document(result, args.logs, args.channel, gains, args.split, limit, onboard)
     doc['delta_s_max_deg'] = out_limit
     doc['terms'] = list(terms)
+    doc['hold_out'] = args.hold_out
     for stage in ('before', 'after'):
         for t, tr in zip(doc[stage]['trials'], trials, strict=True):
             t['identified'] = closed_loop_models(tr, result[stage]['trials'][trials.index(tr)]['_flight'])
