@@ -280,3 +280,46 @@ def test_start_waits_for_the_named_clock_subscriptions(ros_graph):
     finally:
         sock.close()
     assert g.stop(proc) in (0, -2)
+
+
+def test_a_host_yet_to_answer_its_first_sample_is_waited_for(ros_graph):
+    """Strict lockstep from the start: a host that has not answered the first sample is starting,
+    not gone, so the physics waits at that sample however long (on a loaded machine the first pass
+    through every node took over 250 ms, and a released lockstep cost the flight its consecutive
+    fresh estimates). Once the host has answered, a silence releases the lockstep as before."""
+    from rosgraph_msgs.msg import Clock
+    from std_srvs.srv import Trigger
+
+    g = ros_graph
+    port = free_port()
+    clock = g.collect('/clock', Clock)
+    proc = g.start('sim_board', '-p', f'listen:=tcp://127.0.0.1:{port}', '-p', 'publish_clock:=true',
+                   '-p', 'start_paused:=true', '-p', 'real_time_factor:=0.0',
+                   '-p', 'lockstep_timeout_ms:=100.0')
+    host, sock = _tcp_host(port, time.monotonic() + 20.0)
+    host.servo_on = False
+    cli = g.node.create_client(Trigger, '/sim/unpause')
+    assert cli.wait_for_service(timeout_sec=10.0)
+
+    def sim_time() -> float:
+        host.pump()
+        return stamp_to_ns(clock[-1].clock) * 1e-9 if clock else -1.0
+
+    def unpaused() -> bool:
+        fut = cli.call_async(Trigger.Request())
+        assert g.spin_until(lambda: (host.pump(), fut.done())[1], 10.0)
+        return fut.result().success
+    try:
+        assert g.spin_until(unpaused, 10.0)
+        assert g.spin_until(lambda: sim_time() > 0.0, 10.0), g.output(proc)
+        silent_until = time.monotonic() + 1.0          # ten lockstep timeouts without an answer
+        g.spin_until(lambda: (sim_time(), time.monotonic() > silent_until)[1], 5.0)
+        assert sim_time() <= 0.0101, sim_time()        # held at the first sample
+        assert 'lockstep released' not in g.output(proc)
+        host.servo_on = True
+        assert g.spin_until(lambda: sim_time() > 0.3, 15.0), g.output(proc)
+        host.servo_on = False                          # answered before: a silence now releases
+        assert g.spin_until(lambda: (sim_time(), 'lockstep released' in g.output(proc))[1], 15.0)
+    finally:
+        sock.close()
+    assert g.stop(proc) in (0, -2)

@@ -367,6 +367,7 @@ class SimBoardNode(Node):
         next_report = wall0 + 5.0
         hold_since = None
         last_clock_wall = 0.0
+        cmds_at_start: int | None = None    # SERVO_CMDs counted when the physics first ran
         self._publish_clock()
         try:
             while not self._stop.is_set():
@@ -393,6 +394,8 @@ class SimBoardNode(Node):
                             self._pause_at = pause_at = -1.0
                     if not fw.lockstep_engaged:
                         fw.engage_lockstep(1)   # the graph is complete: lockstep from this sample on
+                    if cmds_at_start is None:
+                        cmds_at_start = fw.stats.servo_cmds
                     hold_since = None
                     wall0, sim0 = wall, fw.physics_time
                     self.get_logger().info(f'running from {fw.physics_time:.3f} s')
@@ -414,7 +417,9 @@ class SimBoardNode(Node):
                 if fw.lockstep_hold():
                     if hold_since is None:
                         hold_since = wall
-                    elif wall - hold_since > lockstep_timeout:
+                    elif wall - hold_since > lockstep_timeout and fw.stats.servo_cmds != cmds_at_start:
+                        # (a host yet to answer its first sample is starting, not gone: on a loaded
+                        # machine its first pass through every node took over 250 ms)
                         fw.release_lockstep()
                         self.lockstep_releases += 1
                         self.get_logger().warning(
