@@ -155,8 +155,9 @@ class RelayController(AttitudeControllerNode):
 class RelayCpg(StarCpgNode):
     """``star_cpg``: ``control/modulation`` in, a pre-built ``cpg/state`` and ``servo/command``
     (neutral pulses, the modulation's source stamp, the next sequence number) out: at once in the
-    slaved mode, at the servo timer's next tick in the timer mode. The timer's fallback stepping is
-    emptied."""
+    slaved mode, at the servo timer's next tick in the timer mode. The timer's fallback is the real
+    one's: no modulation for 2.5 servo periods, the last command again (parked before the first),
+    so a modulation lost before the graph has formed does not stall the board's lockstep."""
 
     def __init__(self, **kwargs):
         self._relay_state = CpgState()
@@ -168,27 +169,33 @@ class RelayCpg(StarCpgNode):
         super().__init__(**kwargs)
 
     def _on_modulation(self, msg, gid=None) -> None:
+        self._relay_last = msg
         if self.mode == 'slaved':
+            self._last_step_ns = self._now_ns()
             self._relay_publish(msg)
-        else:
-            self._relay_last = msg
 
     def _on_timer(self) -> None:
-        if self.mode == 'timer' and self._relay_last is not None:
+        now = self._now_ns()
+        if self.mode == 'timer':
+            if self._relay_last is not None:
+                self._relay_publish(self._relay_last)
+        elif self._last_step_ns is None:
+            self._last_step_ns = now
+        elif now - self._last_step_ns > 2.5 * self._h * 1e9:
+            self._last_step_ns = now
             self._relay_publish(self._relay_last)
 
     def _relay_publish(self, msg) -> None:
-        stamp = msg.header.stamp
-        armed = bool(msg.armed)
         s = self._relay_state
-        s.header.stamp = stamp
-        s.armed = armed
         cmd = self._relay_cmd
-        cmd.header.stamp = stamp
-        cmd.source_stamp = msg.source_stamp
+        if msg is None:   # no modulation yet: parked
+            s.armed = cmd.armed = False
+        else:
+            s.header.stamp = cmd.header.stamp = msg.header.stamp
+            cmd.source_stamp = msg.source_stamp
+            s.armed = cmd.armed = bool(msg.armed)
         cmd.sequence = self.sequence
         self.sequence = (self.sequence + 1) & 0xFFFFFFFF
-        cmd.armed = armed
         self.state_pub.publish(s)
         self.servo_pub.publish(cmd)
 
