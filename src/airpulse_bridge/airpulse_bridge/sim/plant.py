@@ -672,7 +672,7 @@ class Plant:
         kr = p.pitch_damping_on_rate
         f = (fs0 + fd0, fs1 + fd1, fs2)
         m = (ry * fs2 - rz * fs1 - dz * fd1 - d[0] * H[0] / Im[0],
-             rz * fs0 - rx * fs2 + dz * fd0 - d[1] * ((1.0 - kr) * H[1] / Im[1] + kr * self.omega[1]),
+             rz * fs0 - rx * fs2 + dz * fd0 - (1.0 - kr) * d[1] * H[1] / Im[1] - kr * d[1] * self.omega[1],
              rx * fs1 - ry * fs0 + dx * fd1 - dy * fd0 - d[2] * H[2] / Im[2])
         return f, m
 
