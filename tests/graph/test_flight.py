@@ -514,7 +514,7 @@ def _fly_seeded(tmp_path: Path, name: str, extra: list[str]):
     assert run.wait(180) == 0, run.output[-4000:]
     assert re.search(r'achieved speed [0-9.]+x real time', run.output)
     board_log = (tmp_path / f'{name}.logs' / 'sim_board.log').read_text()
-    assert 'lockstep released 0 times' in board_log, board_log[-2000:]
+    assert 'lockstep released 0 times, 0 periods granted' in board_log, board_log[-2000:]
     return _flight_record(bag, 1.0 + 10.0 - 0.05)
 
 
@@ -553,11 +553,11 @@ def test_seeded_flight_is_the_same_in_the_composed_model(tmp_path, seeded_proces
                  _fly_seeded(tmp_path, 'composed', ['--speed', 'max', '--composed']), 'composed')
 
 
-def _identified_poles(tmp_path: Path, bag: Path) -> list[complex]:
+def _identified_poles(tmp_path: Path, bag: Path, *args: str) -> list[complex]:
     from airpulse_bringup.analysis import identify
 
     out = tmp_path / f'{bag.name}-identify.json'
-    assert identify.main([str(bag), '--json', str(out)]) == 0
+    assert identify.main([str(bag), '--json', str(out), *args]) == 0
     poles = json.loads(out.read_text())['chosen']['poles']
     return sorted((complex(*p) if isinstance(p, list) else complex(p) for p in poles),
                   key=lambda p: (p.real, p.imag))
@@ -568,14 +568,19 @@ def test_identify_gives_the_same_model_at_speed_1_and_max(tmp_path):
     """A default 20 s flight (the Fig. 5F pitch steps) at --speed 1 and at --speed max: `airpulse
     identify` on the two bags finds the same model, every pole within 2 % (on sim time the bag's
     time base is the physics, whatever the wall clock did). The two fly at once, each on its own
-    domain: the max-speed flight takes the CPU the real-time one leaves idle."""
+    domain (the max-speed flight takes the CPU the real-time one leaves idle), with one sensor-noise
+    seed: what differs is the wall clock alone, so the two are the same sample for sample up to the
+    disarming (measured: 2100 servo commands equal, the one at the disarming not)."""
     runs = {speed: Run(['sim', '--duration', '20', '--bag', str(tmp_path / f'speed-{speed}'), '--no-report',
-                        '--no-live', '--speed', speed], tmp_path) for speed in ('1', 'max')}
+                        '--no-live', '--set', 'sim_board.seed=7', '--speed', speed], tmp_path)
+            for speed in ('1', 'max')}
     poles = {}
     try:
         for speed, run in runs.items():
             assert run.wait(240) == 0, run.output[-4000:]
-            poles[speed] = _identified_poles(tmp_path, tmp_path / f'speed-{speed}')
+            # up to the end of the 20 s armed from 1 s: the disarming, a service call at the end,
+            # moves by a few periods with the wall clock, and the fit over the tail with it
+            poles[speed] = _identified_poles(tmp_path, tmp_path / f'speed-{speed}', '--end', '20.5')
     finally:
         for run in runs.values():
             if run.proc.poll() is None:      # the other flight, after a failure

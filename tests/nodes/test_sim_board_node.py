@@ -283,10 +283,11 @@ def test_start_waits_for_the_named_clock_subscriptions(ros_graph):
 
 
 def test_a_host_yet_to_answer_its_first_sample_is_waited_for(ros_graph):
-    """Strict lockstep from the start: a host that has not answered the first sample is starting,
-    not gone, so the physics waits at that sample however long (on a loaded machine the first pass
-    through every node took over 250 ms, and a released lockstep cost the flight its consecutive
-    fresh estimates). Once the host has answered, a silence releases the lockstep as before."""
+    """Lockstep kept from the start: a host that has not answered the first sample is starting, not
+    gone (on a loaded machine the first pass through every node took over 250 ms, and a released
+    lockstep, the physics running free, cost the flight its consecutive fresh estimates). The
+    physics goes one IMU period on per lockstep timeout (an answer lost while the graph formed must
+    not stall it for ever), never free. Once the host has answered, a silence releases it as before."""
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
 
@@ -312,9 +313,13 @@ def test_a_host_yet_to_answer_its_first_sample_is_waited_for(ros_graph):
     try:
         assert g.spin_until(unpaused, 10.0)
         assert g.spin_until(lambda: sim_time() > 0.0, 10.0), g.output(proc)
-        silent_until = time.monotonic() + 1.0          # ten lockstep timeouts without an answer
+        silent_from = time.monotonic()
+        silent_until = silent_from + 1.0               # ten lockstep timeouts without an answer
         g.spin_until(lambda: (sim_time(), time.monotonic() > silent_until)[1], 5.0)
-        assert sim_time() <= 0.0101, sim_time()        # held at the first sample
+        held = sim_time()
+        # one period per 100 ms timeout at most (running free at real time would be 1 s on)
+        assert 0.01 <= held <= 0.01 * (1 + (time.monotonic() - silent_from) / 0.1) + 1e-6, held
+        assert held < 0.2, held
         assert 'lockstep released' not in g.output(proc)
         host.servo_on = True
         assert g.spin_until(lambda: sim_time() > 0.3, 15.0), g.output(proc)

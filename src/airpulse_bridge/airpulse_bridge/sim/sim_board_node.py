@@ -219,6 +219,7 @@ class SimBoardNode(Node):
         self.paused = bool(p['start_paused']) and bool(p['publish_clock'])
         self._unpause = threading.Event()
         self.lockstep_releases = 0      # sim clock: host silences that let the physics run free
+        self.start_grants = 0           # sim clock: periods granted before the host's first answer
 
         if kind == 'tcp':
             try:
@@ -417,9 +418,19 @@ class SimBoardNode(Node):
                 if fw.lockstep_hold():
                     if hold_since is None:
                         hold_since = wall
-                    elif wall - hold_since > lockstep_timeout and fw.stats.servo_cmds != cmds_at_start:
-                        # (a host yet to answer its first sample is starting, not gone: on a loaded
-                        # machine its first pass through every node took over 250 ms)
+                    elif wall - hold_since > lockstep_timeout and fw.stats.servo_cmds == cmds_at_start:
+                        # a host yet to answer its first sample is starting, not gone (on a loaded
+                        # machine its first pass through every node took over 250 ms), or lost that
+                        # answer while the graph formed: one period on, the lockstep kept, so the
+                        # physics never races a starting host and the nodes' sim-time fallbacks fire
+                        fw.grant()
+                        hold_since = None
+                        self.start_grants += 1
+                        if self.start_grants == 1:
+                            self.get_logger().warning(
+                                f'no answer to the first sample within {lockstep_timeout * 1e3:g} ms '
+                                '(wall): one IMU period granted per timeout until the host answers')
+                    elif wall - hold_since > lockstep_timeout:
                         fw.release_lockstep()
                         self.lockstep_releases += 1
                         self.get_logger().warning(
@@ -506,7 +517,8 @@ class SimBoardNode(Node):
             self._thread.join(timeout=2.0)
             if self.pub_clock is not None:
                 self.get_logger().info(f'sim time {self.fw.physics_time:.3f} s; lockstep released '
-                                       f'{self.lockstep_releases} times')
+                                       f'{self.lockstep_releases} times, {self.start_grants} periods '
+                                       'granted before the first answer')
         link = getattr(self, 'link', None)
         if link is not None:
             link.close()
