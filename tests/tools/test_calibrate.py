@@ -179,14 +179,19 @@ def test_the_example_trial_board_clamps_its_integral_term():
     assert pid.rms_deg < 0.3 * pid.command_std_deg and pid.rms_deg < pid.named['rms_deg']
 
 
-def test_evaluation_over_seeds_averages_and_reports_the_spread():
-    """Three sensor-noise seeds: the fit is their mean, with a spread; one seed has none."""
+def _synthetic_trial(duration: float) -> cal.Trial:
+    """The example log's reference flown ``duration`` s by the twin (seed 7), as a trial to fit."""
     r = _example_reference()
     times, levels = np.array(r.step_times), np.radians(r.step_pitch_deg)
-    f = twin.fly(lambda t: levels[np.searchsorted(times, t, 'right') - 1], 4.0, gains=(0.6, 0.45, 0.05),
+    f = twin.fly(lambda t: levels[np.searchsorted(times, t, 'right') - 1], duration, gains=(0.6, 0.45, 0.05),
                  initial_pitch_deg=r.initial_pitch_deg, seed=7)
-    trial = cal.Trial('synthetic', times, levels, 4.0, r.initial_pitch_deg, f.t, np.degrees(f.pitch_slow),
-                      f.t, f.accel, f.t, f.power)
+    return cal.Trial('synthetic', times, levels, duration, r.initial_pitch_deg, f.t, np.degrees(f.pitch_slow),
+                     f.t, f.accel, f.t, f.power)
+
+
+def test_evaluation_over_seeds_averages_and_reports_the_spread():
+    """Three sensor-noise seeds: the fit is their mean, with a spread; one seed has none."""
+    trial = _synthetic_trial(4.0)
     one = cal.evaluate([trial], {}, 0.6, 'offset', (0.6, 0.45, 0.05), seeds=1)['trials'][0]['whole']
     three = cal.evaluate([trial], {}, 0.6, 'offset', (0.6, 0.45, 0.05), seeds=3)['trials'][0]['whole']
     assert 'pitch_fit_pct_spread' not in one and three['pitch_fit_pct_spread'] > 0.0
@@ -196,12 +201,7 @@ def test_evaluation_over_seeds_averages_and_reports_the_spread():
 def test_hold_out_first_swaps_the_parts():
     """``--hold-out first``: the held-out part is the flight's first 1 - split, the fit part the rest,
     each part's numbers those of its own interval."""
-    r = _example_reference()
-    times, levels = np.array(r.step_times), np.radians(r.step_pitch_deg)
-    f = twin.fly(lambda t: levels[np.searchsorted(times, t, 'right') - 1], 5.0, gains=(0.6, 0.45, 0.05),
-                 initial_pitch_deg=r.initial_pitch_deg, seed=7)
-    trial = cal.Trial('synthetic', times, levels, 5.0, r.initial_pitch_deg, f.t, np.degrees(f.pitch_slow),
-                      f.t, f.accel, f.t, f.power)
+    trial = _synthetic_trial(5.0)
     last = cal.evaluate([trial], {}, 0.6, 'offset', (0.6, 0.45, 0.05))['trials'][0]
     first = cal.evaluate([trial], {}, 0.6, 'offset', (0.6, 0.45, 0.05), hold_out='first')['trials'][0]
     assert last['fit_part']['interval_s'] == pytest.approx([0.0, 3.0])
