@@ -255,9 +255,16 @@ def pytest_collection_finish(session):
     if session.config.option.collectonly:
         return
     if any(item.nodeid.startswith('tests/tools/test_clean_clone.py') for item in session.items):
+        from airpulse_bringup.flight.graph import DOMAINS_VARIABLE, domain_range
         from tests.tools.test_clean_clone import start_setup
 
-        start_setup()
+        # the copy's fast tests fly graphs while this run does: the top 8 domains are theirs
+        low, high = domain_range()
+        if high - low >= 24:
+            os.environ[DOMAINS_VARIABLE] = f'{low}-{high - 8}'
+            start_setup(f'{high - 7}-{high}')
+        else:
+            start_setup()
 
 
 def pytest_sessionfinish(session):
