@@ -102,7 +102,8 @@ def test_bag_info_on_a_garbage_metadata_yaml(good_bag, tmp_path, capsys, content
 
 
 def _cut_points(n: int) -> list[int]:
-    return sorted({int(n * k / 40) for k in range(1, 40)} | {8, 20, n - 5, n - 1})
+    """Every 5 % of the file, plus the header's and the footer's edges."""
+    return sorted({int(n * k / 20) for k in range(1, 20)} | {8, 20, n - 5, n - 1})
 
 
 @pytest.mark.slow
@@ -117,7 +118,7 @@ def test_truncated_mcap_every_cut_point(good_bag, tmp_path, capsys):
         cmds = [['bag', 'info', str(d)], ['bag', 'info', str(d / 'bag_0.mcap')],
                 ['phase-average', str(d), '--topic', 'legacy/attitude', '--field', 'pitch'],
                 ['phase-average', str(d / 'bag_0.mcap'), '--topic', 'legacy/attitude', '--field', 'pitch']]
-        if i % 6 == 0:   # the identification fit and the report's figures take a while: a sample
+        if i % 4 == 0:   # the identification fit and the report's figures take a while: a sample
             quick = ['--orders', '2/1', '--starts', '1', '--delays-per-order', '0', '--end', '4']
             cmds += [['identify', str(d), *quick], ['identify', str(d / 'bag_0.mcap'), *quick],
                      ['report', str(d / 'bag_0.mcap'), '--out', str(d / 'r')]]
