@@ -105,11 +105,8 @@ def director_class():
 
         def set_board_parameter(self, name: str, value: str, timeout: float = 5.0) -> bool:
             """Set ``sim_board``'s string parameter ``name``; False if not done."""
-            from rcl_interfaces.msg import Parameter as ParameterMsg
-            from rcl_interfaces.msg import ParameterType, ParameterValue
-
-            request = SetParameters.Request(parameters=[ParameterMsg(
-                name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))])
+            request = SetParameters.Request(
+                parameters=[Parameter(name, Parameter.Type.STRING, value).to_parameter_msg()])
             result = self._call(self.board_set_params_client, request, timeout)
             return result is not None and all(r.successful for r in result.results)
 

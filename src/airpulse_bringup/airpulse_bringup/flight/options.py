@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from airpulse_bringup.flight.graph import NODES
+from airpulse_bringup.flight.graph import DISCOVERY_RANGES, NODES
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -29,7 +29,7 @@ def add_common(p: argparse.ArgumentParser) -> None:
                    help='normal scheduling for the flight nodes (default: SCHED_FIFO, locked memory, '
                         'frozen GC where permitted; README "Real-time scheduling")')
     p.add_argument('--domain-id', type=int, default=None, help='ROS_DOMAIN_ID (default: a random free one)')
-    p.add_argument('--discovery-range', choices=('LOCALHOST', 'SUBNET'), default='LOCALHOST',
+    p.add_argument('--discovery-range', choices=DISCOVERY_RANGES, default='LOCALHOST',
                    help='ROS_AUTOMATIC_DISCOVERY_RANGE of the graph: LOCALHOST (this machine only), or '
                         'SUBNET for a graph split across hosts, e.g. the recorder and the live view on a '
                         'ground computer (README "Two hosts"; ROS_STATIC_PEERS passes through)')
