@@ -105,7 +105,6 @@ def fly(duration: float, composed: bool, domain_id: int, workdir: Path, relay_fl
     cpu = {}
     if len(snapshots) == 2:
         a, b = snapshots
-        cpu = {}
         for k, pid in pids.items():
             if str(pid) not in a[k] or str(pid) not in b[k]:
                 continue
