@@ -250,7 +250,7 @@ def pytest_collection_modifyitems(config, items):
 
 
 def pytest_collection_finish(session):
-    """The clean-clone test's ``make setup`` starts now, in the background
+    """The clean-clone test's ``make setup`` and fast tests start now, in the background
     (tests/tools/test_clean_clone.py, ``start_setup``)."""
     if session.config.option.collectonly:
         return
