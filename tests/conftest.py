@@ -250,21 +250,14 @@ def pytest_collection_modifyitems(config, items):
 
 
 def pytest_collection_finish(session):
-    """The clean-clone test's ``make setup`` and fast tests start now, in the background
+    """The clean-clone test's ``make setup`` starts now, in the background
     (tests/tools/test_clean_clone.py, ``start_setup``)."""
     if session.config.option.collectonly:
         return
     if any(item.nodeid.startswith('tests/tools/test_clean_clone.py') for item in session.items):
-        from airpulse_bringup.flight.graph import DOMAINS_VARIABLE, domain_range
         from tests.tools.test_clean_clone import start_setup
 
-        # the copy's fast tests fly graphs while this run does: the top 8 domains are theirs
-        low, high = domain_range()
-        if high - low >= 24:
-            os.environ[DOMAINS_VARIABLE] = f'{low}-{high - 8}'
-            start_setup(f'{high - 7}-{high}')
-        else:
-            start_setup()
+        start_setup()
 
 
 def pytest_sessionfinish(session):
