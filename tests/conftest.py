@@ -247,20 +247,3 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.nodeid.startswith('tests/graph/') or 'ros_graph' in getattr(item, 'fixturenames', ()):
             item.add_marker(pytest.mark.graph)
-
-
-def pytest_collection_finish(session):
-    """The clean-clone test's ``make setup`` starts now, in the background
-    (tests/tools/test_clean_clone.py, ``start_setup``)."""
-    if session.config.option.collectonly:
-        return
-    if any(item.nodeid.startswith('tests/tools/test_clean_clone.py') for item in session.items):
-        from tests.tools.test_clean_clone import start_setup
-
-        start_setup()
-
-
-def pytest_sessionfinish(session):
-    module = sys.modules.get('tests.tools.test_clean_clone')
-    if module is not None:
-        module.stop_setup()

@@ -1,8 +1,7 @@
 """A clone alone is the whole product: the README's commands work in a copy of the
 repository made by ``git archive`` with no ``shared/`` folder anywhere above it.
 
-The copy gets its own ``.venv`` from nothing (``make setup``, started in the background as soon as
-the session's tests are collected, see ``start_setup``), flies one 10 s
+The copy gets its own ``.venv`` from nothing (``make setup``), flies one 10 s
 ``airpulse sim`` flight with its report, and passes the fast tier of the tests
 (cores and tools: everything that reads data files). The rest of the suite runs
 in the checkout itself, where ``conftest.py`` makes any read of ``../shared`` an
@@ -13,10 +12,7 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import signal
 import subprocess
-import tempfile
 from pathlib import Path
 
 import pytest
@@ -33,60 +29,20 @@ def _run(cmd: list[str], cwd: Path, env: dict, timeout: float) -> subprocess.Com
     return out
 
 
-# the copy and its `make setup`, started when the session's tests are collected (conftest.py)
-_SETUP: dict = {}
-
-
-def _clean_env() -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(('VIRTUAL_ENV', 'PYTHONPATH'))}
-    env['PATH'] = os.pathsep.join(p for p in env.get('PATH', '').split(os.pathsep)
-                                  if not p.startswith(str(REPO)))
-    return env
-
-
-def start_setup() -> None:
-    """``git archive HEAD`` into a fresh folder and start ``make setup`` there in the background, at
-    low priority: the setup from nothing overlaps the rest of the suite instead of adding a minute
-    and more to it. The ``clone`` fixture waits for it. Once per session; a no-op outside git."""
-    if _SETUP or subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=REPO, capture_output=True).returncode:
-        return
-    root = Path(tempfile.mkdtemp(prefix='airpulse-clone-')) / 'airpulse'
+@pytest.fixture(scope='module')
+def clone(tmp_path_factory) -> Path:
+    if subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=REPO, capture_output=True).returncode:
+        pytest.skip('not a git checkout: nothing to archive')
+    root = tmp_path_factory.mktemp('clone') / 'airpulse'
     root.mkdir()
+    assert not [p for p in root.parents if (p / 'shared').exists()], 'a shared/ folder above the copy'
     archive = subprocess.run(['git', 'archive', '--format=tar', 'HEAD'], cwd=REPO, capture_output=True,
                              check=True).stdout
     subprocess.run(['tar', '-x', '-C', str(root)], input=archive, check=True)
-    log = root.parent / 'setup.log'
-    with open(log, 'wb') as out:
-        proc = subprocess.Popen(['nice', '-n', '10', 'make', 'setup'], cwd=root, env=_clean_env(),
-                                stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
-    _SETUP.update(root=root, proc=proc, log=log)
-
-
-def stop_setup() -> None:
-    """At the session's end: stop a setup still running, remove the copy."""
-    if not _SETUP:
-        return
-    proc = _SETUP['proc']
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-    shutil.rmtree(_SETUP['root'].parent, ignore_errors=True)
-    _SETUP.clear()
-
-
-@pytest.fixture(scope='module')
-def clone() -> Path:
-    start_setup()
-    if not _SETUP:
-        pytest.skip('not a git checkout: nothing to archive')
-    root = _SETUP['root']
-    assert not [p for p in root.parents if (p / 'shared').exists()], 'a shared/ folder above the copy'
-    try:
-        code = _SETUP['proc'].wait(timeout=900)
-    except subprocess.TimeoutExpired:
-        code = 'timeout (900 s)'
-    log = _SETUP['log'].read_text(errors='replace')
-    assert code == 0, f'make setup in the copy -> {code}\n{log[-4000:]}'
+    env = {k: v for k, v in os.environ.items() if not k.startswith(('VIRTUAL_ENV', 'PYTHONPATH'))}
+    env['PATH'] = os.pathsep.join(p for p in env.get('PATH', '').split(os.pathsep)
+                                  if not p.startswith(str(REPO)))
+    _run(['make', 'setup'], root, env, timeout=900)
     return root
 
 
